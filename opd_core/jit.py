@@ -12,11 +12,32 @@
 
 numba's cache freezes module-level globals as constants and does not notice edits in other
 modules: pass tunables as arguments, never read them from globals inside kernels.
+
+Threading layer: OpenMP with passive waits first, unless the user chose a layer. Measured here
+(numba 0.68.1, Debian's libtbb.so.12, 2 shared cores): with TBB every ``parallel=True`` launch
+leaks ~7 kB and gets slower the more launches came before (0.8 ms → 3 ms per launch after 40k;
+numba issue #10225), so a long bake's memory grew ~100 kB per frame; libgomp's default active
+wait spins and collapses when the cores are shared (0.9–5 frames/s against 26 with workqueue);
+with ``OMP_WAIT_POLICY=PASSIVE`` a launch costs 6 µs (workqueue 34 µs) without leaks. Results are
+bit-identical on every layer. This must run before the first parallel launch of the process,
+which is why it lives here, imported before any kernel is defined.
 """
 
 from __future__ import annotations
 
+import os
+
 import numba
+
+
+def _prefer_passive_openmp() -> None:
+    if os.environ.get("NUMBA_THREADING_LAYER") or os.environ.get("NUMBA_THREADING_LAYER_PRIORITY"):
+        return
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # read when libgomp loads
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
+
+_prefer_passive_openmp()
 
 FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})
 
