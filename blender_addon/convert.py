@@ -1,0 +1,212 @@
+"""Blender data ↔ core arrays, and the frame ↔ shape-key mapping.
+
+The functions at the top are pure (numpy only) and tested without Blender. The ``*_from_*``
+readers take Blender objects but only use ``foreach_get`` and plain attributes, so any object
+with the same attributes works. Nothing here imports ``bpy``.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+#: Every shape key, modifier and file OPD makes carries this prefix; nothing else is touched.
+KEY_PREFIX = "OPD."
+MODIFIER_NAME = "OPD Cache"
+PREVIEW_PREFIX = "OPD Preview: "
+CACHE_DIR = "//opd_cache/"
+
+
+# ------------------------------------------------------------------ pure helpers (no Blender)
+def key_name(frame: int) -> str:
+    """Name of the shape key holding baked ``frame`` (sorts in frame order up to 99999)."""
+    return f"{KEY_PREFIX}{frame:05d}" if frame >= 0 else f"{KEY_PREFIX}m{-frame:04d}"
+
+
+def is_opd_key(name: str) -> bool:
+    return re.fullmatch(re.escape(KEY_PREFIX) + r"(m?\d{4,5})", name) is not None
+
+
+def key_data_path(name: str) -> str:
+    """F-curve data path of a shape key's value on the ``Key`` datablock."""
+    return f'key_blocks["{name}"].value'
+
+
+def is_opd_data_path(path: str) -> bool:
+    m = re.fullmatch(r'key_blocks\["(.*)"\]\.value', path)
+    return m is not None and is_opd_key(m.group(1))
+
+
+def key_value_keyframes(frame: int, first: int, last: int) -> list[tuple[float, float]]:
+    """Keyframes (frame, value) of the key for ``frame`` so that exactly it is on at ``frame``.
+
+    Used with CONSTANT interpolation: value 1 from ``frame`` up to (not including) ``frame + 1``
+    and 0 around it. The first key has no leading 0 and the last no trailing 0, so with constant
+    extrapolation the first baked frame shows before the range and the last one after it.
+    """
+    points: list[tuple[float, float]] = []
+    if frame > first:
+        points.append((float(frame - 1), 0.0))
+    points.append((float(frame), 1.0))
+    if frame < last:
+        points.append((float(frame + 1), 0.0))
+    return points
+
+
+def parse_frames(text: str) -> tuple[int, int]:
+    """``"1-48"`` → (1, 48); ``"12"`` → (12, 12). Raises ``ValueError`` with the fix."""
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?:(?:-|\.\.|:)\s*(-?\d+))?\s*", text)
+    if m is None:
+        raise ValueError(f"--frames {text!r} is not a frame range; write it as START-END, e.g. 1-48")
+    start = int(m.group(1))
+    end = int(m.group(2)) if m.group(2) is not None else start
+    if end < start:
+        raise ValueError(f"--frames {text!r} ends before it starts; write START-END with START <= END")
+    return start, end
+
+
+def parse_names(values: Iterable[str]) -> list[str]:
+    """``["A,B", "C"]`` → ``["A", "B", "C"]`` (object names may be given either way)."""
+    names: list[str] = []
+    for value in values:
+        names.extend(n.strip() for n in value.split(",") if n.strip())
+    return names
+
+
+def matrix_to_array(matrix: Any) -> np.ndarray:
+    """A ``mathutils.Matrix`` (or nested sequence) as a (4, 4) float64 array."""
+    arr = np.array([list(row) for row in matrix], dtype=np.float64)
+    if arr.shape != (4, 4):
+        raise ValueError(f"expected a 4x4 matrix, got shape {arr.shape}")
+    return arr
+
+
+def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) affine matrix to (N, 3) points."""
+    pts = np.asarray(points, dtype=np.float64)
+    return pts @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def safe_file_name(name: str) -> str:
+    """An object name as a portable file name (``Suzanne.001`` stays, ``a/b`` → ``a_b``)."""
+    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
+    return cleaned or "object"
+
+
+def cache_file_rel(object_name: str) -> str:
+    """Blend-relative path of an object's point cache."""
+    return f"{CACHE_DIR}{safe_file_name(object_name)}.pc2"
+
+
+def frames_to_positions(frames: np.ndarray, vertex_count: int, object_name: str) -> np.ndarray:
+    """Check (F, V, 3) baked positions against the mesh; returns them as contiguous float32."""
+    arr = np.asarray(frames)
+    if arr.ndim != 3 or arr.shape[1:] != (vertex_count, 3):
+        raise ValueError(
+            f"{object_name}: the baked cache has shape {arr.shape} but the mesh has {vertex_count} "
+            f"vertices; the mesh changed since the bake, bake again"
+        )
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+def shape_key_cost_mb(frames: int, vertices: int) -> float:
+    """Approximate .blend size of shape-key output (measured: ~1.6 MB per 1k vertices per 100 frames)."""
+    return 1.6 * (vertices / 1000.0) * (frames / 100.0)
+
+
+# ------------------------------------------------------------------ Blender data → arrays
+def mesh_vertices(mesh: Any) -> np.ndarray:
+    """Rest vertex positions (V, 3) float64 in the object's local space.
+
+    Uses the reference (Basis) shape key when the mesh has shape keys: ``mesh.vertices`` can hold
+    the positions of another key while it is being edited.
+    """
+    keys = getattr(mesh, "shape_keys", None)
+    source = keys.reference_key.data if keys is not None and keys.reference_key is not None else mesh.vertices
+    n = len(mesh.vertices)
+    flat = np.empty(n * 3, dtype=np.float32)
+    source.foreach_get("co", flat)
+    return flat.reshape(n, 3).astype(np.float64)
+
+
+def mesh_triangles(mesh: Any) -> np.ndarray:
+    """Triangles (F, 3) int64 of the mesh (n-gons triangulated by Blender)."""
+    mesh.calc_loop_triangles()
+    n = len(mesh.loop_triangles)
+    flat = np.empty(n * 3, dtype=np.int32)
+    mesh.loop_triangles.foreach_get("vertices", flat)
+    return flat.reshape(n, 3).astype(np.int64)
+
+
+def group_vertices(obj: Any, group_name: str, threshold: float = 0.5) -> np.ndarray | None:
+    """Indices of vertices with weight > ``threshold`` in the named vertex group, or None."""
+    if not group_name:
+        return None
+    group = obj.vertex_groups.get(group_name)
+    if group is None:
+        raise KeyError(group_name)
+    index = group.index
+    picked = [
+        v.index for v in obj.data.vertices
+        if any(g.group == index and g.weight > threshold for g in v.groups)
+    ]
+    return np.array(picked, dtype=np.int64)
+
+
+def set_positions(collection: Any, positions: np.ndarray) -> None:
+    """``foreach_set`` (V, 3) positions into ``mesh.vertices`` or ``key_block.data``."""
+    collection.foreach_set("co", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+
+
+def get_positions(collection: Any, count: int) -> np.ndarray:
+    flat = np.empty(count * 3, dtype=np.float32)
+    collection.foreach_get("co", flat)
+    return flat.reshape(count, 3)
+
+
+def flat_keyframes(points: Sequence[tuple[float, float]]) -> np.ndarray:
+    return np.asarray(points, dtype=np.float32).ravel()
+
+
+def quat_to_matrices(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) → (N, 3, 3) rotation matrices."""
+    w, x, y, z = (np.asarray(q, dtype=np.float64)[:, i] for i in range(4))
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def ellipsoid_preview(x: np.ndarray, q: np.ndarray, radii: np.ndarray, segments: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """A low-poly mesh of every ellipsoid (centres x, orientations q, semi-axes radii).
+
+    Used when the core has no ``preview`` module. Returns (vertices (N·S, 3) float64 in the frame
+    of ``x``, triangles (N·T, 3) int64): one closed UV sphere of ``segments`` sides per particle,
+    scaled by its radii and rotated by its quaternion.
+    """
+    rings, sides = max(segments // 2, 2), max(segments, 3)
+    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]
+    phi = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+    ring = np.stack([np.outer(np.sin(theta), np.cos(phi)), np.outer(np.sin(theta), np.sin(phi)),
+                     np.outer(np.cos(theta), np.ones_like(phi))], -1).reshape(-1, 3)
+    unit = np.vstack([[0.0, 0.0, 1.0], ring, [0.0, 0.0, -1.0]])
+    faces = []
+    for j in range(sides):  # caps
+        faces.append((0, 1 + j, 1 + (j + 1) % sides))
+        base = 1 + (rings - 2) * sides
+        faces.append((len(unit) - 1, base + (j + 1) % sides, base + j))
+    for i in range(rings - 2):
+        for j in range(sides):
+            a, b = 1 + i * sides + j, 1 + i * sides + (j + 1) % sides
+            faces.append((a, a + sides, b))
+            faces.append((b, a + sides, b + sides))
+    f = np.asarray(faces, dtype=np.int64)
+    rot = quat_to_matrices(q)
+    local = unit[None, :, :] * np.asarray(radii, dtype=np.float64)[:, None, :]
+    verts = np.einsum("nij,nvj->nvi", rot, local) + np.asarray(x, dtype=np.float64)[:, None, :]
+    n = len(x)
+    all_faces = (f[None, :, :] + (np.arange(n) * len(unit))[:, None, None]).reshape(-1, 3)
+    return verts.reshape(-1, 3), all_faces

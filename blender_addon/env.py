@@ -1,0 +1,183 @@
+"""Where OPD's Python dependencies and caches live inside Blender.
+
+Three ways the add-on can find ``opd_core`` and numba:
+
+- **extension** (Blender 4.2+): Blender installed the numba and llvmlite wheels listed in
+  ``blender_manifest.toml``; ``opd_core`` is a sub-package of the add-on folder (``build.py``
+  copies it in). Nothing here touches ``sys.path``.
+- **legacy add-on** (Blender 3.x): the zip carries the wheels in ``wheels/``; on first use they are
+  unpacked into a per-user folder which is put on ``sys.path``. numpy is unpacked only when that
+  Blender has none (Debian's build).
+- **development**: the add-on is loaded from the repository and ``opd_core`` is importable
+  (``pip install -e .``).
+
+numba's cache must point at a writable per-user folder *before* numba is imported: an
+installed add-on's folder may be read-only, and numba otherwise falls back to folders that may
+not exist.  Importing this module is cheap (no numpy, no numba).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import zipfile
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+ADDON_DIR = Path(__file__).resolve().parent
+WHEELS_DIR = ADDON_DIR / "wheels"
+#: The add-on's package name: ``opd`` (legacy), ``bl_ext.<repo>.opd`` (extension) or
+#: ``blender_addon`` (development).
+PACKAGE = __package__ or "blender_addon"
+
+_core: ModuleType | None = None
+_compiled = False
+
+
+def user_dir(sub: str) -> Path:
+    """A writable per-user folder for OPD's data (``sub`` is created)."""
+    path: Path | None = None
+    try:
+        import bpy
+
+        if hasattr(bpy.utils, "extension_path_user") and PACKAGE.startswith("bl_ext."):
+            path = Path(bpy.utils.extension_path_user(PACKAGE, path=sub, create=True))
+        else:
+            path = Path(bpy.utils.user_resource("CONFIG", path="opd")) / sub
+    except Exception:  # noqa: BLE001 - no bpy (pure tests) or an unusual build: use ~/.cache
+        path = None
+    if path is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        path = Path(base) / "opd" / sub
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def configure_numba_cache() -> Path:
+    """Point numba's cache at the per-user folder; returns the folder.
+
+    Respects a ``NUMBA_CACHE_DIR`` the user already set. If numba was imported before (another
+    add-on), its config is updated too: numba reads ``config.CACHE_DIR`` when a cache is created.
+    """
+    current = os.environ.get("NUMBA_CACHE_DIR")
+    if current:
+        folder = Path(current)
+        folder.mkdir(parents=True, exist_ok=True)
+    else:
+        folder = user_dir("numba_cache")
+        os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    numba_config = sys.modules.get("numba.core.config")
+    if numba_config is not None:
+        numba_config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
+    return folder
+
+
+def _wheel_tags(name: str) -> tuple[str, str, str]:
+    """(distribution, python tag, platform tag) from a wheel file name."""
+    parts = name[:-4].split("-")
+    return parts[0].lower(), parts[-3], parts[-1]
+
+
+def _wheel_fits(name: str) -> bool:
+    _, py_tag, plat = _wheel_tags(name)
+    want = f"cp{sys.version_info.major}{sys.version_info.minor}"
+    if want not in py_tag.split(".") and py_tag not in ("py3", "py2.py3"):
+        return False
+    if sys.platform.startswith("linux"):
+        return "linux" in plat
+    if sys.platform == "win32":
+        return "win" in plat
+    if sys.platform == "darwin":
+        import platform
+
+        arch = "arm64" if platform.machine() == "arm64" else "x86_64"
+        return "macosx" in plat and (arch in plat or "universal2" in plat)
+    return False
+
+
+def _importable(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
+
+
+def ensure_dependencies() -> None:
+    """Make numba (and numpy) importable; raise ``ImportError`` with the fix if impossible.
+
+    Only the legacy add-on unpacks anything; an extension or a development checkout finds numba
+    where Blender or pip put it.
+    """
+    configure_numba_cache()
+    have_numpy = _importable("numpy")
+    if have_numpy and _importable("numba"):
+        return
+    wheels = sorted(p for p in WHEELS_DIR.glob("*.whl") if _wheel_fits(p.name)) if WHEELS_DIR.is_dir() else []
+    if not wheels:
+        missing = "numba" if have_numpy else "numpy and numba"
+        raise ImportError(
+            f"OPD needs {missing} for Blender's Python {sys.version_info.major}.{sys.version_info.minor} "
+            f"and this add-on carries no wheels for it; install them with "
+            f"'{sys.executable} -m pip install --target <folder> numba' and add <folder> to "
+            f"PYTHONPATH, or install the OPD extension zip in Blender 4.2 or later"
+        )
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}"
+    target = user_dir(f"deps-{tag}")
+    for wheel in wheels:
+        dist = _wheel_tags(wheel.name)[0]
+        if dist == "numpy" and have_numpy:
+            continue  # Blender's own numpy wins; numba wheels are built against its ABI range
+        stamp = target / f".{wheel.name}.done"
+        if not stamp.exists():
+            with zipfile.ZipFile(wheel) as zf:
+                zf.extractall(target)
+            stamp.write_text("ok\n")
+    if str(target) not in sys.path:
+        sys.path.insert(0, str(target))
+    importlib.invalidate_caches()
+    if not _importable("numba"):
+        raise ImportError(f"OPD unpacked numba into {target} but it does not import; delete that folder and retry")
+
+
+def core() -> ModuleType:
+    """The ``opd_core`` package: the copy bundled in the add-on, else an installed one."""
+    global _core
+    if _core is None:
+        ensure_dependencies()
+        if (ADDON_DIR / "opd_core" / "__init__.py").exists():
+            _core = importlib.import_module(f"{PACKAGE}.opd_core")
+        else:
+            _core = importlib.import_module("opd_core")
+        forget_multiprocessing_main()
+    return _core
+
+
+def core_module(name: str) -> Any:
+    """A sub-module of the core, e.g. ``core_module("bake")``."""
+    pkg = core()
+    return importlib.import_module(f"{pkg.__name__}.{name}")
+
+
+def forget_multiprocessing_main() -> None:
+    """Drop multiprocessing's ``__mp_main__`` alias of ``__main__``.
+
+    numba's parallel kernels import :mod:`multiprocessing`, which aliases ``sys.modules["__main__"]``
+    as ``__mp_main__``. Blender 3.x replaces its ``__main__`` after running a script, and on exit
+    ``addon_utils.disable_all`` calls ``getattr`` on every module in ``sys.modules``: the stale alias
+    then crashes Blender (SIGSEGV, measured with Debian's 3.4.1 after any ``parallel=True`` call).
+    Only the "spawn" start method reads the alias, in child processes; Blender never spawns OPD.
+    """
+    sys.modules.pop("__mp_main__", None)
+
+
+def first_compile_pending() -> bool:
+    """True until the first bake of this Blender session has compiled the kernels."""
+    return not _compiled
+
+
+def mark_compiled() -> None:
+    global _compiled
+    _compiled = True

@@ -1,0 +1,139 @@
+"""OPD's settings stored in the .blend: ``obj.opd`` per object and ``scene.opd`` per scene.
+
+Material and generator settings carry the names of the scene file (``examples/*.toml``), so a
+script can copy one into the other. Generator values of 0 mean "derive from the mesh size", like
+an unset key in the scene file.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+ROLE_ITEMS = [
+    ("NONE", "None", "Not simulated by OPD"),
+    ("SOFT_BODY", "Soft Body", "Simulated with oriented particles; baked to shape keys or a point cache"),
+    ("COLLIDER", "Collider", "Static obstacle that soft bodies collide with"),
+]
+
+OUTPUT_ITEMS = [
+    ("SHAPE_KEYS", "Shape Keys", "One shape key per baked frame, stored in the .blend"),
+    ("POINT_CACHE", "Point Cache", "A PC2 file in //opd_cache/ next to the .blend, played by a Mesh Cache modifier"),
+]
+
+
+class OPD_PG_object(bpy.types.PropertyGroup):
+    """Per-object OPD settings (``obj.opd``)."""
+
+    role: EnumProperty(  # type: ignore[valid-type]
+        name="Role", description="What OPD does with this object", items=ROLE_ITEMS, default="NONE"
+    )
+    # material ----------------------------------------------------------------------------
+    stiffness: FloatProperty(  # type: ignore[valid-type]
+        name="Stiffness",
+        description="Shape stiffness: 0 is jelly, 1 is rigid; independent of substeps and iterations",
+        default=0.5, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    density: FloatProperty(  # type: ignore[valid-type]
+        name="Density", description="Mass per volume of the particles (water is 1000 kg/m³)",
+        default=1000.0, min=1e-3, soft_max=20000.0,
+    )
+    friction: FloatProperty(  # type: ignore[valid-type]
+        name="Friction", description="Coulomb friction coefficient against the ground, colliders and other bodies",
+        default=0.5, min=0.0, soft_max=2.0,
+    )
+    damping: FloatProperty(  # type: ignore[valid-type]
+        name="Damping",
+        description="Removes the non-rigid part of the velocity each step: 0 keeps every wobble, 1 removes it",
+        default=0.05, min=0.0, max=0.99, subtype="FACTOR",
+    )
+    bounce: FloatProperty(  # type: ignore[valid-type]
+        name="Bounce", description="How much of the impact speed survives a collision (restitution-like)",
+        default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    self_collision: BoolProperty(  # type: ignore[valid-type]
+        name="Self Collision", description="Particles of this object collide with each other", default=True
+    )
+    pin_group: StringProperty(  # type: ignore[valid-type]
+        name="Pin Group",
+        description="Vertex group whose vertices (weight > 0.5) stay where they are; empty pins nothing",
+        default="",
+    )
+    # generator ---------------------------------------------------------------------------
+    max_radius: FloatProperty(  # type: ignore[valid-type]
+        name="Max Radius", description="Largest ellipsoid semi-axis; 0 derives it from the mesh size",
+        default=0.0, min=0.0, soft_max=10.0, unit="LENGTH", precision=4,
+    )
+    num_candidate_centers: IntProperty(  # type: ignore[valid-type]
+        name="Candidate Centers", description="Sample points the generator chooses particle centres from; 0 derives it",
+        default=0, min=0, soft_max=20000,
+    )
+    max_distance_neighbors: FloatProperty(  # type: ignore[valid-type]
+        name="Neighbour Distance",
+        description="Particles closer than this many radii become neighbours; 0 derives it",
+        default=0.0, min=0.0, soft_max=5.0,
+    )
+    max_num_neighbors: IntProperty(  # type: ignore[valid-type]
+        name="Max Neighbours", description="Most neighbours per particle; 0 derives it",
+        default=0, min=0, soft_max=32,
+    )
+    # what OPD made (read-only bookkeeping, used by free bake and re-bake) -----------------
+    particle_count: IntProperty(name="Particles", default=0, options={"HIDDEN"})  # type: ignore[valid-type]
+    created_basis: BoolProperty(  # type: ignore[valid-type]
+        name="OPD Made Basis", description="OPD added the Basis shape key (removed again by Free Bake)",
+        default=False, options={"HIDDEN"},
+    )
+    created_action: StringProperty(name="OPD Made Action", default="", options={"HIDDEN"})  # type: ignore[valid-type]
+    baked_frames: IntProperty(name="Baked Frames", default=0, options={"HIDDEN"})  # type: ignore[valid-type]
+    cache_file: StringProperty(name="Cache File", default="", options={"HIDDEN"})  # type: ignore[valid-type]
+    last_report: StringProperty(name="Last Report", default="", options={"HIDDEN"})  # type: ignore[valid-type]
+
+
+class OPD_PG_scene(bpy.types.PropertyGroup):
+    """Per-scene OPD settings (``scene.opd``); the frame range is the scene's own."""
+
+    substeps: IntProperty(  # type: ignore[valid-type]
+        name="Substeps", description="Solver steps per frame; more is stiffer and more stable (prefer over iterations)",
+        default=12, min=1, soft_max=256,
+    )
+    iterations: IntProperty(  # type: ignore[valid-type]
+        name="Iterations", description="Constraint iterations per substep", default=1, min=1, soft_max=32
+    )
+    gravity: FloatVectorProperty(  # type: ignore[valid-type]
+        name="Gravity", description="Gravity acceleration (z up)", default=(0.0, 0.0, -9.81),
+        size=3, subtype="ACCELERATION", unit="ACCELERATION",
+    )
+    use_ground: BoolProperty(  # type: ignore[valid-type]
+        name="Ground", description="Collide with an infinite horizontal ground plane", default=True
+    )
+    ground_height: FloatProperty(  # type: ignore[valid-type]
+        name="Ground Height", description="Height (world z) of the ground plane", default=0.0, unit="LENGTH"
+    )
+    output: EnumProperty(  # type: ignore[valid-type]
+        name="Output", description="Where baked frames go", items=OUTPUT_ITEMS, default="SHAPE_KEYS"
+    )
+    # UI state of a running modal bake
+    is_baking: BoolProperty(name="Baking", default=False, options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR", options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
+    status: StringProperty(name="Status", default="", options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
+
+
+classes = (OPD_PG_object, OPD_PG_scene)
+
+
+def register_properties() -> None:
+    bpy.types.Object.opd = PointerProperty(type=OPD_PG_object)  # type: ignore[attr-defined]
+    bpy.types.Scene.opd = PointerProperty(type=OPD_PG_scene)  # type: ignore[attr-defined]
+
+
+def unregister_properties() -> None:
+    del bpy.types.Object.opd  # type: ignore[attr-defined]
+    del bpy.types.Scene.opd  # type: ignore[attr-defined]

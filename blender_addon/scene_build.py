@@ -1,0 +1,128 @@
+"""Blender objects and settings → the core's frozen ``Scene`` (all in world space).
+
+Runs in the main thread (reads ``bpy`` data); what it returns is plain arrays and dataclasses
+that a worker thread can bake without touching Blender.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import convert, env
+
+
+@dataclass
+class BakeTarget:
+    """One soft body to bake: the Blender object name and its vertex count."""
+
+    name: str
+    vertex_count: int
+
+
+def _core_errors() -> Any:
+    return env.core_module("errors")
+
+
+def generator_settings(obj: Any) -> Any:
+    gen = env.core_module("generator")
+    o = obj.opd
+    kwargs: dict[str, Any] = {"density": float(o.density)}
+    if o.max_radius > 0:
+        kwargs["max_radius"] = float(o.max_radius)
+    if o.num_candidate_centers > 0:
+        kwargs["num_candidate_centers"] = int(o.num_candidate_centers)
+    if o.max_distance_neighbors > 0:
+        kwargs["max_distance_neighbors"] = float(o.max_distance_neighbors)
+    if o.max_num_neighbors > 0:
+        kwargs["max_num_neighbors"] = int(o.max_num_neighbors)
+    return gen.GeneratorSettings(**kwargs)
+
+
+def material(obj: Any) -> Any:
+    solver = env.core_module("solver")
+    o = obj.opd
+    return solver.Material(
+        stiffness=float(o.stiffness),
+        damping=float(o.damping),
+        bounce=float(o.bounce),
+        static_friction=float(o.friction),
+        dynamic_friction=float(o.friction),
+        self_collision=bool(o.self_collision),
+    )
+
+
+def mesh_arrays(obj: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices local (V,3), triangles (F,3)) of the object's own mesh, before modifiers."""
+    errors = _core_errors()
+    if obj.type != "MESH":
+        raise errors.InputError(f"{obj.name}: is a {obj.type.lower()}, not a mesh; OPD simulates mesh objects only")
+    mesh = obj.data
+    if len(mesh.vertices) == 0 or len(mesh.polygons) == 0:
+        raise errors.InputError(f"{obj.name}: the mesh has no faces; OPD needs a closed surface mesh")
+    return convert.mesh_vertices(mesh), convert.mesh_triangles(mesh)
+
+
+def body_spec(obj: Any) -> Any:
+    scene_mod = env.core_module("scene")
+    errors = _core_errors()
+    vertices, faces = mesh_arrays(obj)
+    try:
+        pins = convert.group_vertices(obj, obj.opd.pin_group)
+    except KeyError:
+        raise errors.InputError(
+            f"{obj.name}: pin group {obj.opd.pin_group!r} does not exist; pick one of "
+            f"{[g.name for g in obj.vertex_groups]} or clear the field"
+        ) from None
+    if pins is not None and len(pins) == 0:
+        pins = None
+    return scene_mod.BodySpec(
+        name=obj.name,
+        vertices=vertices,
+        faces=faces,
+        matrix_world=convert.matrix_to_array(obj.matrix_world),
+        material=material(obj),
+        generator=generator_settings(obj),
+        pin_vertices=pins,
+    )
+
+
+def collider_spec(obj: Any) -> Any:
+    scene_mod = env.core_module("scene")
+    vertices, faces = mesh_arrays(obj)
+    return scene_mod.ColliderSpec(
+        name=obj.name,
+        vertices=vertices,
+        faces=faces,
+        matrix_world=convert.matrix_to_array(obj.matrix_world),
+        static_friction=float(obj.opd.friction),
+        dynamic_friction=float(obj.opd.friction),
+    )
+
+
+def solver_settings(scene: Any) -> Any:
+    solver = env.core_module("solver")
+    s = scene.opd
+    return solver.SolverSettings(
+        fps=float(scene.render.fps) / float(scene.render.fps_base),
+        substeps=int(s.substeps),
+        iterations=int(s.iterations),
+        gravity=tuple(float(g) for g in s.gravity),
+    )
+
+
+def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any]) -> Any:
+    """The core ``Scene`` for ``bodies`` (soft-body objects) and ``colliders`` in ``scene``."""
+    scene_mod = env.core_module("scene")
+    solver = env.core_module("solver")
+    ground = solver.Ground(height=float(scene.opd.ground_height)) if scene.opd.use_ground else None
+    return scene_mod.Scene(
+        solver=solver_settings(scene),
+        bodies=tuple(body_spec(o) for o in bodies),
+        ground=ground,
+        colliders=tuple(collider_spec(o) for o in colliders),
+        frame_start=int(scene.frame_start),
+        frame_end=int(scene.frame_end),
+    )

@@ -1,0 +1,466 @@
+"""Drive the installed OPD extension inside the ``bpy`` module (Blender 5.0); run by tests/test_addon_bpy.py.
+
+    python bpy_addon_checks.py EXTENSION.zip WORKDIR SUZANNE.npz [--reinstall]
+
+Every check is recorded (ok + detail) and the script goes on, so one run reports all of them.
+The last stdout line is ``OPD-RESULT <json>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import sys
+import tempfile
+import time
+import traceback
+from typing import Any, Callable
+
+import numpy as np
+
+zip_path, work, npz_path = sys.argv[1], sys.argv[2], sys.argv[3]
+reinstall = "--reinstall" in sys.argv
+results: dict[str, Any] = {"checks": {}, "timings": {}}
+
+
+def check(name: str) -> Callable[[Callable[[], Any]], None]:
+    def run(fn: Callable[[], Any]) -> None:
+        try:
+            detail = fn()
+            results["checks"][name] = {"ok": True, "detail": "" if detail is None else str(detail)}
+        except Exception:  # noqa: BLE001 - recorded, the other checks still run
+            results["checks"][name] = {"ok": False, "detail": traceback.format_exc()}
+    return run
+
+
+def finish() -> None:
+    print("OPD-RESULT " + json.dumps(results), flush=True)
+
+
+t0 = time.perf_counter()
+import bpy  # noqa: E402
+import addon_utils  # noqa: E402
+
+results["timings"]["import_bpy"] = time.perf_counter() - t0
+PKG = "bl_ext.user_default.opd"
+
+# ------------------------------------------------------------------ install + enable
+t0 = time.perf_counter()
+bpy.ops.wm.read_userpref()
+installed_dir = bpy.utils.user_resource("EXTENSIONS", path="user_default/opd")
+if reinstall or not os.path.isdir(installed_dir):
+    status = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+    results["install_status"] = sorted(status)
+else:
+    addon_utils.enable(PKG, default_set=True)
+results["timings"]["install"] = time.perf_counter() - t0
+results["installed_dir"] = installed_dir
+if not hasattr(bpy.ops.opd, "bake") or not hasattr(bpy.types.Object, "opd"):
+    results["checks"]["install"] = {"ok": False, "detail": f"opd operators missing after installing {zip_path}"}
+    finish()
+    sys.exit(0)
+results["checks"]["install"] = {"ok": True, "detail": installed_dir}
+heavy = [m for m in ("numba", "scipy", f"{PKG}.opd_core", f"{PKG}.output") if m in sys.modules]
+results["checks"]["register_imports_nothing_heavy"] = {
+    "ok": not heavy, "detail": f"imported at register: {heavy}; enable took {results['timings']['install']:.2f} s"}
+env = importlib.import_module(f"{PKG}.env")
+operators = importlib.import_module(f"{PKG}.operators")
+scene_build = importlib.import_module(f"{PKG}.scene_build")
+convert = importlib.import_module(f"{PKG}.convert")
+results["numba_cache_dir"] = os.environ.get("NUMBA_CACHE_DIR", "")
+
+# ------------------------------------------------------------------ the scene
+for leftover in list(bpy.data.objects):  # the default cube, camera and light
+    bpy.data.objects.remove(leftover)
+scene = bpy.context.scene
+scene.frame_start, scene.frame_end = 1, 24
+data = np.load(npz_path)
+mesh = bpy.data.meshes.new("Suzanne")
+mesh.from_pydata(data["vertices"].tolist(), [], data["faces"].tolist())
+mesh.update()
+obj = bpy.data.objects.new("Suzanne", mesh)
+scene.collection.objects.link(obj)
+obj.location = (0.2, -0.1, 1.3)
+obj.rotation_euler = (0.4, 0.2, 0.1)
+obj.scale = (0.8, 1.0, 0.7)  # non-uniform: simulated in world space, written back in object space
+bpy.context.view_layer.objects.active = obj
+obj.select_set(True)
+obj.opd.role = "SOFT_BODY"
+V = len(mesh.vertices)
+# the user's own data: a Basis, a key with an animated value (kept at 0 so playback is OPD's only),
+# and a modifier; none of it may change
+obj.shape_key_add(name="Basis", from_mix=False)
+user_key = obj.shape_key_add(name="UserKey", from_mix=False)
+user_key.data.foreach_set("co", (convert.get_positions(user_key.data, V) + 0.05).ravel())
+for f in (5, 10):
+    user_key.value = 0.0
+    user_key.keyframe_insert("value", frame=f)
+user_mod = obj.modifiers.new("UserSubsurf", "SUBSURF")
+user_mod.levels = 1
+
+
+def key_names() -> list[str]:
+    return [kb.name for kb in mesh.shape_keys.key_blocks] if mesh.shape_keys else []
+
+
+def fcurve_paths() -> list[str]:
+    ad = mesh.shape_keys.animation_data if mesh.shape_keys else None
+    if ad is None or ad.action is None:
+        return []
+    from bpy_extras import anim_utils
+
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    return sorted(fc.data_path for fc in bag.fcurves) if bag else []
+
+
+def snapshot() -> dict[str, Any]:
+    h = hashlib.sha256()
+    h.update(convert.get_positions(mesh.vertices, V).tobytes())
+    for kb in (mesh.shape_keys.key_blocks if mesh.shape_keys else []):
+        h.update(kb.name.encode())
+        h.update(convert.get_positions(kb.data, V).tobytes())
+    return {"keys": key_names(), "fcurves": fcurve_paths(), "modifiers": [(m.name, m.type) for m in obj.modifiers],
+            "data": h.hexdigest(), "cache_file": obj.opd.cache_file}
+
+
+def evaluated(frame: int) -> np.ndarray:
+    scene.frame_set(frame)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    m = ev.to_mesh()
+    pos = convert.get_positions(m.vertices, len(m.vertices)).copy()
+    ev.to_mesh_clear()
+    return pos
+
+
+user_state = {"UserKey": convert.get_positions(user_key.data, V).copy().tobytes()}
+reference: dict[str, Any] = {}
+
+
+@check("generate")
+def _generate() -> str:
+    status = bpy.ops.opd.generate(objects="Suzanne")
+    assert status == {"FINISHED"}, status
+    prev = bpy.data.objects.get(convert.PREVIEW_PREFIX + "Suzanne")
+    assert prev is not None and len(prev.data.vertices) > 0, "no preview object"
+    assert obj.opd.particle_count > 0
+    return f"{obj.opd.particle_count} particles, preview {len(prev.data.vertices)} vertices"
+
+
+@check("core_reference_bake")
+def _reference() -> str:
+    core_bake = env.core_module("bake")
+    pc2 = env.core_module("pc2")
+    core_scene = scene_build.build_scene(scene, [obj], [])
+    out = tempfile.mkdtemp(prefix="opd_ref_")
+    t = time.perf_counter()
+    res = core_bake.bake(core_scene, out)
+    results["timings"]["core_bake_first"] = time.perf_counter() - t
+    reference["pc2"] = pc2.read_pc2(res.pc2_paths["Suzanne"])
+    assert reference["pc2"].positions.shape == (24, V, 3), reference["pc2"].positions.shape
+    moved = float(np.abs(reference["pc2"].positions[-1] - reference["pc2"].positions[0]).max())
+    assert moved > 1e-3, f"the body did not move ({moved})"
+    return f"max displacement {moved:.3f}"
+
+
+@check("bake_shape_keys")
+def _bake() -> str:
+    t = time.perf_counter()
+    status = bpy.ops.opd.bake(objects="Suzanne")
+    results["timings"]["operator_bake_24"] = time.perf_counter() - t
+    assert status == {"FINISHED"}, status
+    names = key_names()
+    opd = [n for n in names if convert.is_opd_key(n)]
+    assert opd == [convert.key_name(f) for f in range(1, 25)], opd[:3]
+    assert names[:2] == ["Basis", "UserKey"], names[:3]
+    return f"{len(opd)} keys"
+
+
+@check("shape_keys_equal_core_pc2")
+def _equal() -> str:
+    ref = reference["pc2"].positions
+    for i, f in enumerate(range(1, 25)):
+        kb = mesh.shape_keys.key_blocks[convert.key_name(f)]
+        got = convert.get_positions(kb.data, V)
+        assert np.array_equal(got, ref[i]), f"frame {f}: max diff {np.abs(got - ref[i]).max()}"
+    return "bit-identical, 24 frames"
+
+
+@check("shape_keys_play_frame_f_at_frame_f")
+def _playback() -> str:
+    ref = reference["pc2"].positions
+    user_mod.show_viewport = False
+    worst = 0.0
+    try:
+        for i, f in enumerate(range(1, 25)):
+            got = evaluated(f)
+            err = float(np.abs(got - ref[i]).max())
+            worst = max(worst, err)
+            assert err < 1e-5, f"frame {f}: evaluated mesh differs from baked frame {f} by {err}"
+        before, after = evaluated(0), evaluated(30)
+        assert np.abs(before - ref[0]).max() < 1e-5 and np.abs(after - ref[-1]).max() < 1e-5
+    finally:
+        user_mod.show_viewport = True
+    return f"worst {worst:.2e}"
+
+
+@check("user_data_survives_bake")
+def _user_after_bake() -> None:
+    assert convert.get_positions(mesh.shape_keys.key_blocks["UserKey"].data, V).tobytes() == user_state["UserKey"]
+    assert 'key_blocks["UserKey"].value' in fcurve_paths(), fcurve_paths()[:3]
+    assert [m.name for m in obj.modifiers] == ["UserSubsurf"]
+
+
+@check("rebake_replaces_only_opd_keys")
+def _rebake() -> None:
+    status = bpy.ops.opd.bake(objects="Suzanne")
+    assert status == {"FINISHED"}, status
+    names = key_names()
+    assert len([n for n in names if convert.is_opd_key(n)]) == 24 and len(names) == 26, names[:4]
+    assert len(fcurve_paths()) == 25, len(fcurve_paths())
+    assert convert.get_positions(mesh.shape_keys.key_blocks["UserKey"].data, V).tobytes() == user_state["UserKey"]
+    got = convert.get_positions(mesh.shape_keys.key_blocks[convert.key_name(24)].data, V)
+    assert np.array_equal(got, reference["pc2"].positions[-1]), "re-bake differs from the first bake"
+
+
+@check("cancel_leaves_object_as_it_was")
+def _cancel() -> str:
+    before = snapshot()
+    original = operators.BakeJob._progress
+
+    def progress_then_cancel(self: Any, frame: int, total: int, elapsed: float, remaining: float) -> None:
+        original(self, frame, total, elapsed, remaining)
+        if frame >= 3:
+            self.cancel_requested = True  # what Esc does in the UI
+
+    operators.BakeJob._progress = progress_then_cancel
+    try:
+        status = bpy.ops.opd.bake(objects="Suzanne")
+    finally:
+        operators.BakeJob._progress = original
+    assert status == {"CANCELLED"}, status
+    after = snapshot()
+    assert after == before, f"changed: {before} -> {after}"
+    return "unchanged"
+
+
+@check("error_reports_object_and_fix_and_changes_nothing")
+def _error() -> str:
+    before = snapshot()
+    obj.opd.pin_group = "NoSuchGroup"
+    try:
+        bpy.ops.opd.bake(objects="Suzanne")
+        raise AssertionError("bake with a missing pin group succeeded")
+    except RuntimeError as exc:
+        message = str(exc)
+    finally:
+        obj.opd.pin_group = ""
+    assert "Suzanne" in message and "NoSuchGroup" in message, message
+    assert snapshot() == before
+    return message.strip()
+
+
+@check("report_operator")
+def _report() -> None:
+    assert bpy.ops.opd.report(objects="Suzanne") == {"FINISHED"}
+
+
+@check("free_bake_removes_exactly_opd_data")
+def _free() -> None:
+    status = bpy.ops.opd.free_bake(objects="Suzanne")
+    assert status == {"FINISHED"}, status
+    assert key_names() == ["Basis", "UserKey"], key_names()
+    assert fcurve_paths() == ['key_blocks["UserKey"].value'], fcurve_paths()
+    assert [m.name for m in obj.modifiers] == ["UserSubsurf"]
+    assert convert.get_positions(mesh.shape_keys.key_blocks["UserKey"].data, V).tobytes() == user_state["UserKey"]
+    assert bpy.data.objects.get(convert.PREVIEW_PREFIX + "Suzanne") is None
+
+
+@check("point_cache_plays_same_positions")
+def _point_cache() -> str:
+    blend = os.path.join(work, "pc_test.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    scene.opd.output = "POINT_CACHE"
+    status = bpy.ops.opd.bake(objects="Suzanne")
+    assert status == {"FINISHED"}, status
+    assert obj.modifiers[0].name == convert.MODIFIER_NAME and obj.modifiers[0].type == "MESH_CACHE", \
+        [m.name for m in obj.modifiers]
+    assert obj.modifiers[1].name == "UserSubsurf"
+    assert obj.opd.cache_file == "//opd_cache/Suzanne.pc2", obj.opd.cache_file
+    path = bpy.path.abspath(obj.opd.cache_file)
+    assert os.path.isfile(path), path
+    pc2 = env.core_module("pc2").read_pc2(path)
+    ref = reference["pc2"].positions
+    assert np.array_equal(pc2.positions, ref), "cache file differs from the core's bake"
+    assert key_names() == ["Basis", "UserKey"], key_names()
+    user_mod.show_viewport = False
+    try:
+        for i, f in enumerate(range(1, 25)):
+            got = evaluated(f)
+            assert np.array_equal(got, ref[i]), f"frame {f}: max diff {np.abs(got - ref[i]).max()}"
+    finally:
+        user_mod.show_viewport = True
+    status = bpy.ops.opd.free_bake(objects="Suzanne")
+    assert status == {"FINISHED"}
+    assert [m.name for m in obj.modifiers] == ["UserSubsurf"] and not os.path.exists(path)
+    scene.opd.output = "SHAPE_KEYS"
+    return "bit-identical through the Mesh Cache modifier, 24 frames"
+
+
+@check("basis_made_by_opd_is_removed_by_free_bake")
+def _basis() -> None:
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2, radius=0.3, location=(6.0, 0.0, 1.0))
+    blob = bpy.context.object
+    blob.name = "Blob"
+    blob.opd.role = "SOFT_BODY"
+    scene.frame_start, scene.frame_end = 1, 6
+    try:
+        assert bpy.ops.opd.bake(objects="Blob") == {"FINISHED"}
+        assert blob.data.shape_keys is not None and len(blob.data.shape_keys.key_blocks) == 7
+        assert bpy.ops.opd.free_bake(objects="Blob") == {"FINISHED"}
+        assert blob.data.shape_keys is None, [kb.name for kb in blob.data.shape_keys.key_blocks]
+    finally:
+        scene.frame_start, scene.frame_end = 1, 24
+
+
+@check("several_bodies_and_parenting_bake_together")
+def _several() -> str:
+    scene.frame_start, scene.frame_end = 1, 6
+    try:
+        parent = bpy.data.objects.new("Rig", None)
+        scene.collection.objects.link(parent)
+        parent.location = (-6.0, 2.0, 0.5)
+        parent.rotation_euler = (0.0, 0.0, 0.7)
+        parent.scale = (1.5, 1.0, 1.0)
+        bodies = []
+        for i, name in enumerate(("BallA", "BallB")):
+            bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2, radius=0.25, location=(-6.0 + 0.8 * i, 0.0, 1.0))
+            ball = bpy.context.object
+            ball.name = name
+            ball.opd.role = "SOFT_BODY"
+            bodies.append(ball)
+        bodies[1].parent = parent  # parented + non-uniformly scaled through the parent
+        bpy.context.view_layer.update()
+        core_scene = scene_build.build_scene(scene, bodies, [])
+        ref = env.core_module("bake").bake(core_scene, tempfile.mkdtemp(prefix="opd_ref2_"))
+        assert bpy.ops.opd.bake(objects="BallA,BallB") == {"FINISHED"}
+        pc2 = env.core_module("pc2")
+        for ball in bodies:
+            expected = pc2.read_pc2(ref.pc2_paths[ball.name]).positions
+            n = len(ball.data.vertices)
+            keys = [kb for kb in ball.data.shape_keys.key_blocks if convert.is_opd_key(kb.name)]
+            assert len(keys) == 6, len(keys)
+            for i, kb in enumerate(keys):
+                assert np.array_equal(convert.get_positions(kb.data, n), expected[i]), (ball.name, i)
+            rest = convert.mesh_vertices(ball.data)
+            assert np.abs(expected[0] - rest).max() < 1e-3, "frame 1 is not the rest shape in object space"
+        return f"{len(bodies)} bodies, one parented, bit-identical to the core"
+    finally:
+        scene.frame_start, scene.frame_end = 1, 24
+
+
+@check("collider_bakes_or_is_reported_without_changes")
+def _collider() -> str:
+    scene.frame_start, scene.frame_end = 1, 6
+    ball = bpy.data.objects["BallA"]
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(-6.0, 0.0, 0.3))
+    box = bpy.context.object
+    box.name = "Box"
+    box.scale = (1.0, 1.0, 0.2)
+    box.opd.role = "COLLIDER"
+    before = [kb.name for kb in ball.data.shape_keys.key_blocks]
+    before_data = convert.get_positions(ball.data.shape_keys.key_blocks[-1].data, len(ball.data.vertices)).copy()
+    try:
+        try:
+            status = bpy.ops.opd.bake(objects="BallA")
+        except RuntimeError as exc:  # the core cannot simulate mesh colliders yet: a report, nothing written
+            message = str(exc)
+            assert "collider" in message, message
+            assert [kb.name for kb in ball.data.shape_keys.key_blocks] == before
+            assert np.array_equal(convert.get_positions(ball.data.shape_keys.key_blocks[-1].data,
+                                                        len(ball.data.vertices)), before_data)
+            return f"reported: {message.strip()}"
+        assert status == {"FINISHED"}, status
+        assert box.data.shape_keys is None and len(box.modifiers) == 0, "the collider was changed"
+        return "baked with the collider"
+    finally:
+        box.opd.role = "NONE"
+        scene.frame_start, scene.frame_end = 1, 24
+
+
+@check("panels_draw_existing_properties_and_operators")
+def _panels() -> str:
+    panels = importlib.import_module(f"{PKG}.panels")
+    calls: list[str] = []
+
+    class Layout:
+        """Records what a panel draws and checks every property and operator exists."""
+
+        use_property_split = False
+        use_property_decorate = False
+        enabled = True
+        scale_y = 1.0
+
+        def prop(self, data: Any, name: str, **kw: Any) -> None:
+            assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
+            calls.append(name)
+
+        def prop_search(self, data: Any, name: str, search_data: Any, search_name: str, **kw: Any) -> None:
+            assert name in data.bl_rna.properties and search_name in search_data.bl_rna.properties
+            calls.append(name)
+
+        def operator(self, idname: str, **kw: Any) -> Any:
+            cat, op = idname.split(".")
+            assert hasattr(getattr(bpy.ops, cat), op), idname
+            calls.append(idname)
+            return type("Props", (), {})()
+
+        def label(self, **kw: Any) -> None:
+            calls.append("label")
+
+        def separator(self) -> None:
+            pass
+
+        def row(self, **kw: Any) -> "Layout":
+            return Layout()
+
+        column = box = row
+
+    scene.opd.output = "SHAPE_KEYS"
+    obj.opd.role = "SOFT_BODY"
+    panels._draw_object(Layout(), obj)
+    panels._draw_scene(Layout(), scene, obj)
+    for role in ("NONE", "COLLIDER"):
+        obj.opd.role = role
+        panels._draw_object(Layout(), obj)
+    obj.opd.role = "SOFT_BODY"
+    for cls in (panels.OPD_PT_physics, panels.OPD_PT_sidebar):
+        assert hasattr(bpy.types, cls.__name__), cls.__name__
+    assert panels.OPD_PT_physics.bl_context == "physics"
+    return f"{len(calls)} items"
+
+
+@check("headless_script_runs_in_bpy")
+def _script() -> str:
+    import runpy
+
+    blend = os.path.join(work, "script_test.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    script = os.path.join(installed_dir, "opd_bake.py")
+    saved_argv = sys.argv
+    sys.argv = ["blender", "--", "--objects", "Suzanne", "--frames", "1-3", "--output", "pc2", "--save"]
+    try:
+        runpy.run_path(script, run_name="__main__")
+    finally:
+        sys.argv = saved_argv
+    assert obj.modifiers[0].name == convert.MODIFIER_NAME, [m.name for m in obj.modifiers]
+    path = bpy.path.abspath(obj.opd.cache_file)
+    frames = env.core_module("pc2").read_pc2(path).positions.shape[0]
+    assert frames == 3, frames
+    assert bpy.ops.opd.free_bake(objects="Suzanne") == {"FINISHED"}
+    scene.opd.output = "SHAPE_KEYS"
+    return f"{script}: 3 frames to {obj.opd.cache_file or path}"
+
+
+finish()

@@ -1,0 +1,89 @@
+"""The OPD extension inside the real ``bpy`` 5.0.1 module: install the built zip, then drive it.
+
+One child process (tests/blender_scripts/bpy_addon_checks.py) installs the extension with
+``bpy.ops.extensions.package_install_files`` and runs every check on Suzanne; each test below
+asserts one of them, so a failure names what broke. Baking needs the core's bake (issue 4).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from blender_scripts import harness
+
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def checks(tmp_path_factory):
+    zips = harness.built_zips()
+    work = tmp_path_factory.mktemp("bpy_addon")
+    from opd_core.meshio import load_mesh
+
+    mesh = load_mesh(harness.DATA / "suzanne.ply")
+    npz = work / "suzanne.npz"
+    np.savez(npz, vertices=mesh.vertices, faces=mesh.faces)
+    home = harness.CACHE / "bpy-home"
+    stamp = home / "INSTALLED"
+    digest = harness.sha256(zips["extension"])
+    fresh = not (stamp.exists() and stamp.read_text() == digest)
+    if fresh:
+        import shutil
+
+        shutil.rmtree(home, ignore_errors=True)
+        home.mkdir(parents=True)
+    cmd = [sys.executable, str(harness.SCRIPTS / "bpy_addon_checks.py"), str(zips["extension"]), str(work), str(npz)]
+    if fresh:
+        cmd.append("--reinstall")
+    proc = harness.run(cmd, harness.child_env(home), timeout=900)
+    result = harness.result_of(proc, "bpy add-on checks")
+    if result["checks"].get("install", {}).get("ok"):
+        stamp.write_text(digest)
+    (harness.CACHE / "bpy-timings.json").write_text(__import__("json").dumps(result["timings"], indent=1))
+    result["stdout"] = proc.stdout
+    return result
+
+
+def _assert(checks, name):
+    got = checks["checks"].get(name)
+    assert got is not None, f"check {name!r} did not run; ran: {sorted(checks['checks'])}"
+    assert got["ok"], f"{name} failed:\n{got['detail']}"
+
+
+@pytest.mark.parametrize("name", [
+    "install",
+    "register_imports_nothing_heavy",
+    "generate",
+    "core_reference_bake",
+    "bake_shape_keys",
+    "shape_keys_equal_core_pc2",
+    "shape_keys_play_frame_f_at_frame_f",
+    "user_data_survives_bake",
+    "rebake_replaces_only_opd_keys",
+    "cancel_leaves_object_as_it_was",
+    "error_reports_object_and_fix_and_changes_nothing",
+    "report_operator",
+    "free_bake_removes_exactly_opd_data",
+    "point_cache_plays_same_positions",
+    "basis_made_by_opd_is_removed_by_free_bake",
+    "several_bodies_and_parenting_bake_together",
+    "collider_bakes_or_is_reported_without_changes",
+    "panels_draw_existing_properties_and_operators",
+    "headless_script_runs_in_bpy",
+])
+def test_bpy_addon(checks, name):
+    _assert(checks, name)
+
+
+def test_numba_cache_in_per_user_folder(checks):
+    cache = checks["numba_cache_dir"]
+    assert cache.startswith(str(harness.CACHE / "bpy-home")), cache
+    assert "numba_cache" in cache
+
+
+def test_headless_bake_prints_progress(checks):
+    out = checks["stdout"]
+    assert "OPD bake: frame 24/24" in out, out[-3000:]
