@@ -1,4 +1,5 @@
-"""Operators: ``opd.generate``, ``opd.bake``, ``opd.free_bake``, ``opd.report``.
+"""Operators: ``opd.generate``, ``opd.bake``, ``opd.free_bake``, ``opd.report`` (the quality
+report: error against run time), ``opd.apply_recommendation`` and ``opd.info``.
 
 Each acts on the selected OPD objects, on all of them with ``all=True``, or on the objects named
 in ``objects`` (comma separated; used by scripts). Heavy modules (numpy, numba, the core) are
@@ -470,11 +471,11 @@ class OPD_OT_free_bake(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class OPD_OT_report(bpy.types.Operator):
+class OPD_OT_info(bpy.types.Operator):
     """Report what OPD knows about the soft bodies: particles, baked frames, output, last bake"""
 
-    bl_idname = "opd.report"
-    bl_label = "Report"
+    bl_idname = "opd.info"
+    bl_label = "Info"
     bl_options = {"REGISTER"}
 
     all: _SCOPE_ALL  # type: ignore[valid-type]
@@ -499,4 +500,105 @@ class OPD_OT_report(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (OPD_OT_generate, OPD_OT_bake, OPD_OT_free_bake, OPD_OT_report)
+#: Name of the image datablock the quality report's plot is loaded into (OPD-owned).
+REPORT_IMAGE = "OPD Quality Report"
+
+
+class OPD_OT_report(bpy.types.Operator):
+    """Quality report: sweep substeps × iterations on these bodies and show the error against run time"""
+
+    bl_idname = "opd.report"
+    bl_label = "Quality Report"
+    bl_options = {"REGISTER"}
+
+    all: _SCOPE_ALL  # type: ignore[valid-type]
+    objects: _SCOPE_NAMES  # type: ignore[valid-type]
+
+    def execute(self, context: Any) -> Result:
+        import json
+
+        try:
+            objs = _targets(context, self.all, self.objects)
+        except LookupError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        s = context.scene.opd
+        try:
+            env.core()
+            from . import scene_build
+
+            report = env.core_module("report")
+            scene = scene_build.build_scene(context.scene, objs, _colliders(context))
+            settings = report.ReportSettings(
+                frames=s.report_frames or None, tolerance_pct=100.0 * s.report_tolerance,
+                max_substeps=s.report_max_substeps, max_iterations=s.report_max_iterations,
+                repeats=2, workers=1,  # in-process: Blender's executable cannot host spawned workers
+            )
+            if bpy.data.filepath:
+                out_dir = os.path.join(os.path.dirname(bpy.path.abspath("//")), "opd_report")
+            else:
+                out_dir = tempfile.mkdtemp(prefix="opd_report_")
+            result = report.run_report(scene, out_dir, settings,
+                                       progress=lambda msg: print(f"OPD report: {msg}", flush=True))
+        except _opd_error_types() as exc:
+            self.report({"ERROR"}, _name_in(str(exc), objs))
+            return {"CANCELLED"}
+        finally:
+            env.forget_multiprocessing_main()
+        table = report.format_table(result)
+        print(table, flush=True)
+        s.report_json = json.dumps({
+            "rows": [{k: r[k] for k in ("label", "substeps", "iterations", "seconds", "rms_worst_pct", "pareto")}
+                     for r in result.rows],
+            "recommendation": result.recommendation,
+            "converged": result.converged,
+            "reference_error_pct": result.reference["own_error_rms_worst_pct"],
+            "folder": str(result.paths["json"].parent),
+        })
+        _load_report_image(str(result.paths["png"]))
+        if not result.converged:
+            self.report({"WARNING"}, "quality report: the reference has not converged, so the errors are not "
+                                     "meaningful; lower Max Substeps or raise the tolerance")
+        elif result.recommendation:
+            rec = result.recommendation
+            self.report({"INFO"}, f"quality report: {rec['substeps']} substeps × {rec['iterations']} iterations "
+                                  f"is the cheapest within tolerance ({rec['rms_worst_pct']:.3g} %)")
+        else:
+            self.report({"WARNING"}, "quality report: no tested setting is within the tolerance; raise the "
+                                     "tolerance or Max Substeps")
+        return {"FINISHED"}
+
+
+def _load_report_image(path: str) -> None:
+    """Load the plot into OPD's own image datablock, replacing the previous report's."""
+    old: Any = bpy.data.images.get(REPORT_IMAGE)
+    if old is not None and old.get("opd_created"):
+        bpy.data.images.remove(old)
+    img: Any = bpy.data.images.load(path, check_existing=False)
+    img.name = REPORT_IMAGE
+    img["opd_created"] = True
+    img.pack()  # the .blend keeps the plot even when the report folder is gone
+
+
+class OPD_OT_apply_recommendation(bpy.types.Operator):
+    """Use the quality report's recommended substeps and iterations for this scene"""
+
+    bl_idname = "opd.apply_recommendation"
+    bl_label = "Apply Recommendation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context: Any) -> Result:
+        import json
+
+        s = context.scene.opd
+        rec = json.loads(s.report_json).get("recommendation") if s.report_json else None
+        if not rec:
+            self.report({"ERROR"}, "no recommendation: run the quality report first (and get a converged reference)")
+            return {"CANCELLED"}
+        s.substeps, s.iterations = int(rec["substeps"]), int(rec["iterations"])
+        self.report({"INFO"}, f"substeps = {s.substeps}, iterations = {s.iterations}")
+        return {"FINISHED"}
+
+
+classes = (OPD_OT_generate, OPD_OT_bake, OPD_OT_free_bake, OPD_OT_info, OPD_OT_report,
+           OPD_OT_apply_recommendation)

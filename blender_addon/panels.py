@@ -73,9 +73,44 @@ def _draw_scene(layout: Any, scene: Any, obj: Any) -> None:
     row.operator("opd.free_bake", icon="TRASH")
     row = layout.row(align=True)
     row.operator("opd.bake", text="Bake All").all = True
-    row.operator("opd.report", icon="INFO")
+    row.operator("opd.info", icon="INFO")
     if obj is not None and obj.opd.last_report:
         layout.label(text=obj.opd.last_report)
+    _draw_report(layout, s)
+
+
+def _draw_report(layout: Any, s: Any) -> None:
+    """The quality report: its settings, button, last table, plot and recommendation."""
+    import json
+
+    box = layout.box()
+    box.label(text="Quality Report (error against run time)", icon="GRAPH")
+    col = box.column(align=True)
+    col.prop(s, "report_tolerance")
+    col.prop(s, "report_max_substeps")
+    col.prop(s, "report_max_iterations")
+    col.prop(s, "report_frames")
+    box.operator("opd.report", icon="GRAPH")
+    if not s.report_json:
+        return
+    doc = json.loads(s.report_json)
+    grid = box.grid_flow(columns=3, even_columns=True, align=True)
+    for head in ("setting", "time s", "error %"):
+        grid.label(text=head)
+    for r in doc["rows"]:
+        grid.label(text=r["label"] + (" *" if r["pareto"] else ""))
+        grid.label(text=f"{r['seconds']:.3g}")
+        grid.label(text=f"{r['rms_worst_pct']:.3g}")
+    if not doc["converged"]:
+        box.label(text=f"Reference not converged ({doc['reference_error_pct']:.2g} %)", icon="ERROR")
+    rec = doc.get("recommendation")
+    if rec:
+        box.label(text=f"Recommended: {rec['substeps']} substeps × {rec['iterations']} iterations", icon="CHECKMARK")
+        box.operator("opd.apply_recommendation", icon="CHECKMARK")
+    img = bpy.data.images.get("OPD Quality Report")
+    if img is not None:
+        img.preview_ensure()
+        box.template_icon(icon_value=img.preview.icon_id, scale=12.0)
 
 
 class OPD_PT_physics(bpy.types.Panel):

@@ -120,6 +120,26 @@ class OPD_PG_scene(bpy.types.PropertyGroup):
     output: EnumProperty(  # type: ignore[valid-type]
         name="Output", description="Where baked frames go", items=OUTPUT_ITEMS, default="SHAPE_KEYS"
     )
+    # quality report (opd.report): what it sweeps, and its last result
+    report_tolerance: FloatProperty(  # type: ignore[valid-type]
+        name="Tolerance", description="Acceptable RMS vertex error, as a fraction of the bounding-box diagonal",
+        default=0.01, min=1e-6, max=1.0, soft_max=0.1, precision=3,
+    )
+    report_max_substeps: IntProperty(  # type: ignore[valid-type]
+        name="Max Substeps", description="Largest substep count the quality report tests (powers of two from 1)",
+        default=16, min=1, soft_max=128,
+    )
+    report_max_iterations: IntProperty(  # type: ignore[valid-type]
+        name="Max Iterations", description="Largest iteration count the quality report tests (powers of two from 1)",
+        default=4, min=1, soft_max=32,
+    )
+    report_frames: IntProperty(  # type: ignore[valid-type]
+        name="Report Frames", description="Frames the quality report simulates (0 = the scene's frame range)",
+        default=0, min=0,
+    )
+    report_json: StringProperty(  # type: ignore[valid-type]
+        name="Quality Report", description="The last quality report's table (JSON)", default="", options={"HIDDEN"},
+    )
     # UI state of a running modal bake
     is_baking: BoolProperty(name="Baking", default=False, options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR", options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]

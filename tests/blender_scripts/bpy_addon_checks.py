@@ -261,9 +261,31 @@ def _error() -> str:
     return message.strip()
 
 
-@check("report_operator")
-def _report() -> None:
+@check("info_operator")
+def _info() -> None:
+    assert bpy.ops.opd.info(objects="Suzanne") == {"FINISHED"}
+
+
+@check("quality_report_operator")
+def _quality_report() -> str:
+    s = scene.opd
+    s.report_frames, s.report_max_substeps, s.report_max_iterations, s.report_tolerance = 4, 2, 1, 0.5
+    before = snapshot()
     assert bpy.ops.opd.report(objects="Suzanne") == {"FINISHED"}
+    assert snapshot() == before, "the quality report changed the object"
+    doc = json.loads(s.report_json)
+    assert [r["label"] for r in doc["rows"]] == ["1s×1i", "2s×1i"], doc["rows"]
+    assert all(r["seconds"] > 0 and r["rms_worst_pct"] >= 0 for r in doc["rows"]), doc["rows"]
+    img = bpy.data.images.get("OPD Quality Report")
+    assert img is not None and img.get("opd_created") and img.size[0] > 100, img
+    assert bpy.ops.opd.report(objects="Suzanne") == {"FINISHED"}  # a second report replaces the image
+    assert [i.name for i in bpy.data.images].count("OPD Quality Report") == 1
+    if doc["recommendation"]:
+        old = (s.substeps, s.iterations)
+        assert bpy.ops.opd.apply_recommendation() == {"FINISHED"}
+        assert (s.substeps, s.iterations) == (doc["recommendation"]["substeps"], doc["recommendation"]["iterations"])
+        s.substeps, s.iterations = old
+    return f"converged={doc['converged']} recommendation={doc['recommendation']}"
 
 
 @check("free_bake_removes_exactly_opd_data")
@@ -425,7 +447,10 @@ def _panels() -> str:
         def row(self, **kw: Any) -> "Layout":
             return Layout()
 
-        column = box = row
+        column = box = grid_flow = row
+
+        def template_icon(self, **kw: Any) -> None:
+            calls.append("icon")
 
     scene.opd.output = "SHAPE_KEYS"
     obj.opd.role = "SOFT_BODY"
