@@ -1,0 +1,328 @@
+"""Mesh → ellipsoid graph: the steps in order.
+
+1. Check the mesh; move it into a normalised frame (bounding-box corner at the origin, diagonal
+   = 1) so that nothing below depends on the mesh's units or position.
+2. Build the inside test (:mod:`.winding`), estimate the volume, find open-sheet faces
+   (:mod:`.sheets`) and resolve the settings (:mod:`.settings`): spacing d and particle counts.
+3. Sample the interior densely on a jittered grid (inside test cached per grid cell,
+   :mod:`.inside`) and relax a centroidal Voronoi tessellation (:mod:`.sampling`); the same on
+   the sheet faces' surface.
+4. Fit an ellipsoid to each cell (:mod:`.ellipsoids`), order particles along a Morton curve.
+5. Edges that stay inside (:mod:`.edges`), bodies and warnings (:mod:`.bodies`), coverage
+   (:mod:`.coverage`).
+6. Back to metres; mass = density × ellipsoid volume.
+
+Randomness comes from one ``numpy.random.Generator(seed)`` consumed in a fixed order; every
+parallel step answers each point on its own. The same input gives bit-identical graphs, with
+any thread count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .. import __version__
+from ..errors import InputError
+from ..graph import ParticleGraph
+from ..meshio import Mesh
+from . import bodies, coverage, edges, ellipsoids, sampling, sheets
+from .settings import (DEFAULT_CANDIDATES, DEFAULT_MAX_NEIGHBORS, MAX_RADIUS_PER_SPACING,
+                       NEIGHBOR_DISTANCE_PER_RADIUS, GeneratorSettings, ResolvedSettings,
+                       spacing_for_count)
+from .inside import InsideGrid
+from .winding import WindingField
+
+#: Largest particle count the generator makes: the dense sampling holds 27 samples per
+#: particle (about 1.5 kB per particle with labels and k-d trees): 500k need about 0.75 GB.
+MAX_PARTICLES = 500_000
+#: Distance from a sheet (in spacings) within which a point counts as part of the sheet.
+SHEET_TOLERANCE = 0.5
+#: A segment probe within this many spacings of an interior sample counts as inside: slits
+#: and folds thinner than about a quarter of the spacing (Suzanne's layered ears) do not cut
+#: a body apart, while gaps between fingers, legs or prongs still do.
+GAP_TOLERANCE = 0.25
+
+
+class GeneratorWarning(UserWarning):
+    """Isolated particles or a solid split into several bodies (see graph.meta['warnings'])."""
+
+
+def _normalise(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, float]:
+    lo, hi = mesh.bounds
+    scale = float(np.linalg.norm(hi - lo))
+    magnitude = float(np.max(np.abs(mesh.vertices)))
+    if scale == 0.0 or scale <= 1e-12 * magnitude:
+        raise InputError(
+            f"mesh: all {mesh.vertices.shape[0]} vertices are at the same point "
+            f"{mesh.vertices[0].tolist()}; give a mesh with some extent"
+        )
+    return (mesh.vertices - lo) / scale, lo, scale
+
+
+def _resolve(settings: GeneratorSettings, volume: float, area_of, scale: float) -> ResolvedSettings:
+    """Spacing and counts in the normalised frame; ``area_of(d)`` gives the sheet area at d."""
+    if settings.num_candidate_centers is None and settings.max_radius is not None:
+        d = settings.max_radius / scale / MAX_RADIUS_PER_SPACING
+        area = area_of(d)
+        n_total = volume / d**3 + area / d**2
+        if n_total < 0.5:
+            # the radius at which the volume (or, without one, the whole surface) holds one particle
+            fit = MAX_RADIUS_PER_SPACING * scale * (volume ** (1 / 3) if volume > 0 else area**0.5)
+            raise InputError(
+                f"max_radius = {settings.max_radius:g} m is too large for this mesh: not even one "
+                f"particle fits (volume {volume * scale**3:.3g} m³); give max_radius <= {fit:.3g} m "
+                f"or leave it unset"
+            )
+        if n_total > MAX_PARTICLES:
+            raise InputError(
+                f"max_radius = {settings.max_radius:g} m would make about {n_total:.3g} particles, "
+                f"more than {MAX_PARTICLES}; give a larger max_radius"
+            )
+    else:
+        n_total = float(settings.num_candidate_centers or DEFAULT_CANDIDATES)
+        if n_total > MAX_PARTICLES:
+            raise InputError(
+                f"num_candidate_centers = {int(n_total)} is more than {MAX_PARTICLES}; give fewer"
+            )
+        d0 = spacing_for_count(volume, 0.0, n_total) if volume > 0 else None
+        area = area_of(d0)
+        d = spacing_for_count(volume, area, n_total)
+    n_sheet = int(round(area / d**2)) if area > 0 else 0
+    n_volume = int(round(volume / d**3)) if volume > 0 else 0
+    if n_volume + n_sheet == 0:
+        n_volume, n_sheet = (1, 0) if volume > 0 else (0, 1)
+    max_radius = settings.max_radius / scale if settings.max_radius is not None else MAX_RADIUS_PER_SPACING * d
+    if settings.max_distance_neighbors is not None:
+        max_dist = settings.max_distance_neighbors / scale
+    else:
+        max_dist = NEIGHBOR_DISTANCE_PER_RADIUS * MAX_RADIUS_PER_SPACING * d
+    return ResolvedSettings(
+        spacing=d, max_radius=max_radius, max_distance_neighbors=max_dist,
+        max_num_neighbors=settings.max_num_neighbors or DEFAULT_MAX_NEIGHBORS,
+        n_volume=n_volume, n_sheet=n_sheet, seed=settings.seed, density=settings.density,
+    )
+
+
+@dataclasses.dataclass
+class _Samples:
+    """The solid as point sets (normalised frame) and the inside test the edges use."""
+
+    grid: InsideGrid
+    dense: sampling.InteriorSamples | None
+    sheet: np.ndarray
+    spacing: float
+    _trees: dict = dataclasses.field(default_factory=dict)
+
+    def tree(self, which: str) -> cKDTree:
+        if which not in self._trees:
+            pts = self.dense.points if which == "dense" else self.sheet
+            self._trees[which] = cKDTree(pts)
+        return self._trees[which]
+
+    @property
+    def has_dense(self) -> bool:
+        return self.dense is not None and self.dense.points.shape[0] > 0
+
+    def in_solid(self, p: np.ndarray) -> np.ndarray:
+        """(P,) bool: inside the mesh, in a slit thinner than the sampling, or on a sheet."""
+        ok = self.grid.inside(p)
+        for which, radius, present in (("dense", GAP_TOLERANCE * self.spacing, self.has_dense),
+                                       ("sheet", SHEET_TOLERANCE * self.spacing, self.sheet.shape[0] > 0)):
+            if present and not ok.all():
+                miss = np.flatnonzero(~ok)
+                ok[miss] = self.tree(which).query(p[miss], distance_upper_bound=radius, workers=-1)[0] <= radius
+        return ok
+
+
+def _sample(field: WindingField, v: np.ndarray, f: np.ndarray, sheet_mask: np.ndarray,
+            res: ResolvedSettings, rng: np.random.Generator) -> tuple[_Samples, ResolvedSettings]:
+    """Dense interior samples and sheet-surface samples; the sheet budget follows what is kept."""
+    d = res.spacing
+    lo, hi = v[np.unique(f)].min(axis=0), v[np.unique(f)].max(axis=0)
+    grid = InsideGrid(field, lo, hi, d)
+    dense = None
+    if res.n_volume > 0:
+        dense_spacing = d / round(sampling.SAMPLES_PER_PARTICLE ** (1 / 3))
+        dense = sampling.jittered_interior(grid.inside, lo, hi, dense_spacing, rng)
+        if dense.points.shape[0] == 0 and res.n_sheet == 0:
+            # a volume too thin for the dense grid: the whole surface becomes one layer of cells
+            dense, sheet_mask = None, np.ones(f.shape[0], bool)
+            res = dataclasses.replace(res, n_volume=0, n_sheet=res.n_volume)
+    sheet_pts = np.zeros((0, 3))
+    if res.n_sheet > 0 and sheet_mask.any():
+        count = sampling.SURFACE_SAMPLES_PER_PARTICLE * res.n_sheet
+        sheet_pts, _ = sampling.surface_samples(v, f[sheet_mask], count, rng)
+    out = _Samples(grid, dense, sheet_pts, d)
+    if out.has_dense and sheet_pts.shape[0]:
+        tol = SHEET_TOLERANCE * d
+        crowd = out.tree("dense").query_ball_point(sheet_pts, tol, return_length=True, workers=-1)
+        free = sheets.free_sheet_samples(crowd, tol, dense.spacing)
+        n_sheet = int(round(res.n_sheet * free.mean()))
+        res = dataclasses.replace(res, n_sheet=n_sheet)
+        sheet_pts = sheet_pts[free] if n_sheet > 0 else sheet_pts[:0]
+        if sheet_pts.shape[0]:
+            # the dense samples within a thin part that became a sheet go: one layer, not two
+            far = cKDTree(sheet_pts).query(dense.points, distance_upper_bound=tol, workers=-1)[0] > tol
+            dense = sampling.InteriorSamples(dense.points[far], dense.cells[far], dense.shape, dense.spacing)
+        out = _Samples(grid, dense, sheet_pts, d)
+    return out, res
+
+
+def _place(samples: _Samples, res: ResolvedSettings, rng: np.random.Generator):
+    """Particle centres, radii, rotations, kind (volume or sheet) and solid label."""
+    parts = []  # (centres, covariances, is_volume, solid)
+    if samples.has_dense:
+        dense = samples.dense
+        cx, lab = sampling.lloyd_cvt(dense.points, res.n_volume, rng)
+        cov, _ = ellipsoids.cell_covariances(dense.points, lab, cx, 0.0)
+        solid = bodies.grid_solids(dense.cells, dense.shape)[np.unique(lab, return_index=True)[1]]
+        parts.append((cx, cov, np.ones(cx.shape[0], bool), solid))
+    if samples.sheet.shape[0]:
+        cx, lab = sampling.lloyd_cvt(samples.sheet, max(res.n_sheet, 1), rng)
+        cov, _ = ellipsoids.cell_covariances(samples.sheet, lab, cx, 0.0)
+        parts.append((cx, cov, np.zeros(cx.shape[0], bool), np.full(cx.shape[0], -1, np.int64)))
+    if not parts:
+        raise InputError(
+            "mesh: no particle could be placed (no inside volume and no open surface found); "
+            "check that the mesh has faces with area"
+        )
+    x, cov, is_volume, solid = (np.concatenate(a) for a in zip(*parts))
+    radii = np.empty((x.shape[0], 3))
+    rot = np.empty((x.shape[0], 3, 3))
+    for kind in (True, False):
+        sel = is_volume == kind
+        if sel.any():
+            radii[sel], rot[sel] = ellipsoids.fit_ellipsoids(cov[sel], res.max_radius, sheet=not kind)
+    order = sampling.morton_order(x, bits=10)
+    return x[order], radii[order], rot[order], is_volume[order], solid[order]
+
+
+def _connect(x, is_volume, res: ResolvedSettings, samples: _Samples):
+    """Edges; sheet particles left without a neighbour beside a volume are dropped.
+
+    Returns nbr_ptr, nbr_idx, keep (N,) bool of the particles that stay, edge statistics.
+    """
+    nbr_ptr, nbr_idx, stats = edges.build_edges(x, res.max_distance_neighbors, res.max_num_neighbors,
+                                                samples.in_solid)
+    keep = np.ones(x.shape[0], bool)
+    if is_volume.any():
+        # a sheet cell without neighbours beside a volume is a sliver of the classification (a
+        # hole's rim, an ear's edge), not a part of its own. It has no edges, so the others'
+        # edges stay as they are, renumbered.
+        keep = is_volume | (np.diff(nbr_ptr) > 0)
+        nbr_idx = (np.cumsum(keep) - 1)[nbr_idx]
+        nbr_ptr = np.concatenate([[0], nbr_ptr[1:][keep]])
+    stats["dropped_sheet_particles"] = int((~keep).sum())
+    return nbr_ptr, nbr_idx, keep, stats
+
+
+def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None = None) -> ParticleGraph:
+    """Fill a mesh with oriented particles and connect them.
+
+    Parameters
+    ----------
+    vertices : array_like (V, 3)
+        Positions, metres.
+    faces : array_like (F, 3) or polygons
+        Triangles (quads and n-gons are triangulated). Soups, holes, duplicate vertices,
+        zero-area faces, inverted normals and non-manifold edges are fine.
+    settings : GeneratorSettings, optional
+        Unset values are derived from the mesh size.
+
+    Returns
+    -------
+    ParticleGraph
+        ``meta`` holds ``settings`` (given), ``resolved`` (used, metres), ``stats`` (counts,
+        ``coverage``, ``outside``, ``seconds``), ``warnings`` and ``version``.
+
+    Raises
+    ------
+    InputError
+        Unusable mesh or settings; the message names the input, the value and the fix.
+    """
+    t0 = time.perf_counter()
+    settings = settings or GeneratorSettings()
+    if not isinstance(settings, GeneratorSettings):
+        raise InputError(f"settings = {settings!r} is not a GeneratorSettings; build one with GeneratorSettings(...)")
+    mesh = vertices if isinstance(vertices, Mesh) and faces is None else Mesh.from_arrays(vertices, faces)
+    v, origin, scale = _normalise(mesh)
+    area, _ = sheets.face_areas_normals(v, mesh.faces)
+    f = mesh.faces[area > 1e-14]
+    if f.shape[0] == 0:
+        raise InputError(
+            f"mesh: all {mesh.faces.shape[0]} faces have zero area (their vertices are collinear); "
+            f"give a mesh with a surface"
+        )
+    face_area = area[area > 1e-14]
+    rng = np.random.default_rng(settings.seed)
+    field = WindingField(v, f)
+    used = v[np.unique(f)]
+    volume = sampling.estimate_volume(field, used.min(axis=0), used.max(axis=0), rng)
+    sheet_mask = np.ones(f.shape[0], bool)
+
+    def area_of(d: float | None) -> float:
+        nonlocal sheet_mask
+        if volume > 0.0 and d is not None:
+            sheet_mask = sheets.classify_sheet_faces(field, v, f, d)
+        return float(face_area[sheet_mask].sum())
+
+    res = _resolve(settings, volume, area_of, scale)
+    samples, res = _sample(field, v, f, sheet_mask, res, rng)
+    x, radii, rot, is_volume, solid = _place(samples, res, rng)
+    nbr_ptr, nbr_idx, keep, edge_stats = _connect(x, is_volume, res, samples)
+    x, radii, rot, is_volume, solid = x[keep], radii[keep], rot[keep], is_volume[keep], solid[keep]
+    body = bodies.graph_components(nbr_ptr, nbr_idx)
+    x_world = x * scale + origin
+    warn = bodies.component_warnings(x_world, body, np.diff(nbr_ptr), solid)
+    solid_pts = np.concatenate([samples.dense.points, samples.sheet]) if samples.has_dense else samples.sheet
+    cover = coverage.coverage_stats(solid_pts, x, rot, radii, is_volume, samples.grid.inside, settings.seed)
+
+    radii_world = radii * scale
+    mass = settings.density * ellipsoids.ellipsoid_volumes(radii_world)
+    deg = np.diff(nbr_ptr)
+    stats = {
+        "particles": int(x.shape[0]),
+        "sheet_particles": int((~is_volume).sum()),
+        "edges": int(nbr_idx.shape[0] // 2),
+        "degree_min": int(deg.min()),
+        "degree_max": int(deg.max()),
+        "degree_mean": float(deg.mean()),
+        "components": int(body.max()) + 1,
+        "coverage": cover["coverage"],
+        "outside": cover["outside"],
+        "mesh_volume": float(volume * scale**3),
+        "sheet_area": float(face_area[sheet_mask].sum() * scale**2) if res.n_sheet else 0.0,
+        "total_mass": float(mass.sum()),
+        **edge_stats,
+    }
+    resolved = {
+        "spacing": res.spacing * scale,
+        "max_radius": res.max_radius * scale,
+        "max_distance_neighbors": res.max_distance_neighbors * scale,
+        "max_num_neighbors": res.max_num_neighbors,
+        "num_candidate_centers": res.n_volume + res.n_sheet,
+        "seed": res.seed,
+        "density": res.density,
+    }
+    stats["seconds"] = time.perf_counter() - t0
+    meta = {
+        "generator": "opd_core.generator",
+        "version": __version__,
+        "settings": settings.to_dict(),
+        "resolved": resolved,
+        "stats": stats,
+        "warnings": warn,
+    }
+    graph = ParticleGraph(
+        x=x_world, q=ellipsoids.matrices_to_quaternions(rot), radii=radii_world, m=mass,
+        nbr_ptr=nbr_ptr, nbr_idx=nbr_idx, body=body, meta=meta,
+    )
+    for message in warn:
+        warnings.warn(message, GeneratorWarning, stacklevel=2)
+    return graph
