@@ -1,0 +1,287 @@
+"""The seed's experiments (examples/seed/, issue 7): the physically right version of each.
+
+One module-scoped fixture per scene bakes its variants once (``opd_core.gallery.run_scene``); the
+tests only measure. Where the seed showed a defect, the test checks that OPD does not have it.
+Checks that fail because of a solver defect live in ``test_gallery_pending.py`` (same fixtures).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from opd_core import gallery
+
+
+def _runs(name, tmp_path_factory):
+    return gallery.run_scene(name, tmp_path_factory.mktemp(f"gallery_{name}"))
+
+
+@pytest.fixture(scope="module")
+def damping_runs(tmp_path_factory):
+    return _runs("damping", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def bounce_runs(tmp_path_factory):
+    return _runs("bounce", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def stiffness_runs(tmp_path_factory):
+    return _runs("stiffness", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def friction_runs(tmp_path_factory):
+    return _runs("friction", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def skinning_runs(tmp_path_factory):
+    return _runs("skinning", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def timestep_runs(tmp_path_factory):
+    return _runs("timestep", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def ducks_runs(tmp_path_factory):
+    return _runs("ducks", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def generator_runs(tmp_path_factory):
+    return _runs("generator", tmp_path_factory)
+
+
+# --------------------------------------------------------------------------- damping
+def test_damping_removes_wobble_but_not_rigid_motion(damping_runs):
+    """Seed: "bodies are stiffer" with damping. OPD's damping (PBD 2007) removes the non-rigid
+    velocity only: the jelly's wobble after its impact dies, the spinner's flight is untouched."""
+    free, damped = (gallery.measure_damping(damping_runs)[r.label] for r in damping_runs)
+    assert free["jelly_impact_frame"] > 0
+    # wobble: non-rigid kinetic energy after the impact, integrated over time, and at the end
+    assert damped["jelly_nonrigid_ke_after_impact_J_s"] < 0.3 * free["jelly_nonrigid_ke_after_impact_J_s"]
+    assert damped["jelly_nonrigid_ke_last_quarter_J"] < 0.01 * free["jelly_nonrigid_ke_last_quarter_J"]
+    # "stiffer": the damped jelly deforms less on landing
+    assert damped["jelly_max_shape_error"] < free["jelly_max_shape_error"]
+    # rigid motion: damping takes nothing of the spin, angular momentum or horizontal speed
+    assert free["spinner_flight_frames"][1] >= 30
+    # (the undamped spinner loses as much or more: its own wobble; see test_gallery_pending.py)
+    for key in ("spinner_spin_ratio", "spinner_angular_momentum_ratio"):
+        assert damped[key] >= 0.99 * free[key], key
+    assert damped["spinner_horizontal_speed_ratio"] == pytest.approx(1.0, abs=0.005)
+    assert free["spinner_horizontal_speed_ratio"] == pytest.approx(1.0, abs=0.005)
+
+
+# --------------------------------------------------------------------------- bounce
+def test_bounce_orders_rebounds_without_nan(bounce_runs):
+    """Seed: σ = 1000 "bodies are flying after impacts", σ = 0.01 "bounces are reduced".
+    OPD's bounce (restitution): rebound heights ordered 1 > 0.5 > 0; nothing is NaN, and a body
+    that starts at rest (the seed's 0/0) stays finite and comes to rest."""
+    m = gallery.measure_bounce(bounce_runs)
+    labels = [r.label for r in bounce_runs]
+    first = [m[label]["rebounds"][0] if m[label]["rebounds"] else 0.0 for label in labels]
+    assert first[0] > first[1] > first[2], first
+    assert first[0] > 0.8                       # restitution 1 "flies": back to most of its height
+    assert first[2] < 0.05                      # restitution 0: no real bounce
+    for label in labels:
+        assert m[label]["finite"], label
+    # the resting box stays put: no fly-off (coming fully to rest: test_gallery_pending.py)
+    for label in labels:
+        assert m[label]["resting_max_speed"] < 0.5, label
+
+
+# --------------------------------------------------------------------------- stiffness
+def test_stiffness_soft_deforms_rigid_stays_rigid(stiffness_runs):
+    """Seed: stiffness 0.005 "a soft body", 1 "a rigid body". The soft bunny deforms visibly on
+    landing; the rigid one keeps its shape within 2 % of its size all the time."""
+    m = gallery.measure_stiffness(stiffness_runs)
+    assert m["soft"]["max_shape_error"] > 0.02
+    assert m["rigid"]["max_shape_error"] < 0.02
+    run = stiffness_runs[0]
+    assert np.all(np.isfinite(run.x))
+    assert gallery.support_height(run, run.body("rigid"))[-1] > -0.05   # landed, not sunk
+
+
+# --------------------------------------------------------------------------- friction
+def test_friction_distances(friction_runs):
+    """A sled travels furthest without friction, stops with strong ground friction; with friction
+    between the particles only, the rider is carried by the sled instead of sliding over it."""
+    m = gallery.measure_friction(friction_runs)
+    none, ground, particles = (m[r.label] for r in friction_runs)
+    assert none["sled_distance_m"] > 2.5                     # 2 m/s for 1.5 s, no friction
+    assert ground["sled_distance_m"] < 0.3 * none["sled_distance_m"]
+    assert ground["sled_final_speed"] < 0.01                 # stopped
+    assert none["sled_final_speed"] > 1.8
+    # particle friction: the rider's slip over the sled is much smaller than without friction
+    assert abs(particles["rider_slip_0_3s_m"]) < 0.5 * none["rider_slip_0_3s_m"]
+    assert abs(particles["rider_relative_speed_0_3s"]) < 0.5 * abs(none["rider_relative_speed_0_3s"])
+    # and the sled itself still glides on the frictionless ground
+    assert particles["sled_distance_m"] > 2.5
+    # the physically right numbers: Coulomb μ = 1 stops the sled (2 m/s) after v² / (2 μ g) and
+    # the rider (1.5 m/s faster) after 1.5² / (2 μ g) of slip, and friction never reverses a slip
+    assert ground["sled_distance_m"] == pytest.approx(2.0**2 / (2 * 9.81), rel=0.3)
+    assert particles["rider_slip_0_3s_m"] == pytest.approx(1.5**2 / (2 * 9.81), rel=0.35)
+    assert abs(particles["rider_relative_speed_0_3s"]) < 0.05
+
+
+# --------------------------------------------------------------------------- skinning
+def test_skinning_rest_frame_is_the_input_mesh(skinning_runs):
+    """The mesh recovered from the graph: the skinned Duck at rest equals the input to round-off;
+    the per-frame cost is reported (the seed: 1.84 s per frame for 40k vertices)."""
+    m = gallery.measure_skinning(skinning_runs)
+    assert m["rest_max_error_rel"] < 1e-6                    # PC2 stores float32
+    assert 0.0 < m["skin_write_ms_per_frame_median"] < 100.0
+    print(f"skinning: {m['vertices']} vertices, {m['skin_write_ms_per_frame_median']:.3f} ms per frame")
+    run = skinning_runs[0]
+    verts = run.vertices(0)
+    assert np.all(np.isfinite(verts))
+    # the skinned mesh follows the particles: its centre stays within one particle size of theirs
+    size = float(np.cbrt(run.graphs[0].radii.prod(axis=1)).mean())
+    drift = np.linalg.norm(verts.mean(axis=1) - run.part(0, run.x).mean(axis=1), axis=1)
+    rest = np.linalg.norm(verts[0].mean(0) - run.part(0, run.x)[0].mean(0))
+    assert np.all(np.abs(drift - rest) < 2.0 * size)
+
+
+# --------------------------------------------------------------------------- time step
+def test_timestep_no_missed_collisions(timestep_runs):
+    """Seed at h = 3e-2: "some collisions are not detected". OPD at the same frame step with its
+    substeps: the rigid box never enters the lander and neither sinks into the ground. (The
+    seed's own setting, 1 substep, is baked for the picture and does miss them.)"""
+    m = gallery.measure_timestep(timestep_runs)
+    seed, opd, ref = (m[r.label] for r in timestep_runs)
+    run = timestep_runs[1]
+    min_radius = min(float(g.radii.min()) for g in run.graphs)
+    assert opd["dropper_contact_frame"] < run.x.shape[0]     # the boxes do meet
+    assert opd["dropper_centres_inside_lander"] == 0
+    assert opd["lowest_point_m"] > -min_radius
+    assert ref["dropper_centres_inside_lander"] == 0
+    # the dropper ends on top of the lander or beside it, never inside or under it
+    assert opd["dropper_final_height_m"] > 0.05
+    assert seed["dropper_centres_inside_lander"] > 0         # what the seed saw, for contrast
+
+
+# --------------------------------------------------------------------------- ducks
+def test_ducks_never_pass_through(ducks_runs):
+    """The seed's demo: three Ducks dropped onto each other land, stack or roll off, and never
+    pass through each other or the ground."""
+    run = ducks_runs[0]
+    m = gallery.measure_ducks(run)
+    assert np.all(np.isfinite(run.x))
+    assert m["centres_inside_other_duck"] == 0
+    # no particle reaches the ground with its centre (depth 1 = centre on the plane)
+    assert m["ground_penetration_rel"] < 1.0
+    # all three are down: resting on the ground or on another duck (centre below 25 cm)
+    for c in m["final_centres"]:
+        assert 0.0 < c[2] < 0.25
+    # the upper ducks hit the lower ones: their paths cross the lower ducks' columns
+    c = np.array(m["final_centres"])
+    assert np.min(np.linalg.norm(c[:, None, :2] - c[None, :, :2], axis=2)[np.triu_indices(3, 1)]) > 0.02
+
+
+# --------------------------------------------------------------------------- generator
+def _edge_probes(graph, probes: int = 9) -> np.ndarray:
+    rows = np.repeat(np.arange(graph.x.shape[0]), np.diff(graph.nbr_ptr))
+    a, b = graph.x[rows], graph.x[graph.nbr_idx]
+    t = np.arange(1, probes + 1) / (probes + 1.0)
+    return (a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3)
+
+
+def _surface_samples(v: np.ndarray, f: np.ndarray, count: int = 200_000) -> np.ndarray:
+    """Points spread over the triangles by area (fixed seed), for distances to the surface."""
+    rng = np.random.default_rng(0)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    pick = rng.choice(f.shape[0], size=count, p=area / area.sum())
+    u, w = rng.random((2, count))
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    return a[pick] + u[:, None] * (b - a)[pick] + w[:, None] * (c - a)[pick]
+
+
+def test_generator_counts_coverage_and_edges(generator_runs):
+    """The seed's settings (max_radius, max_distance_neighbors, max_num_neighbors) on the Duck and
+    the bunny at the seed's size: the counts follow max_radius, the particles cover the solid,
+    edges are capped and short, and no edge crosses empty space."""
+    from scipy.spatial import cKDTree
+
+    from opd_core.generator.winding import WindingField
+
+    run = generator_runs[0]
+    counts = {}
+    for k, body in enumerate(run.scene.bodies):
+        g = run.graphs[k]
+        st = g.meta["stats"]
+        gen = body.generator
+        counts[body.name] = st["particles"]
+        assert st["coverage"] > 0.85, body.name
+        assert st["components"] == 1, body.name
+        deg = np.diff(g.nbr_ptr)
+        assert deg.max() <= gen.max_num_neighbors
+        rows = np.repeat(np.arange(g.x.shape[0]), deg)
+        assert np.linalg.norm(g.x[rows] - g.x[g.nbr_idx], axis=1).max() <= gen.max_distance_neighbors * (1 + 1e-9)
+        assert g.radii.max() <= gen.max_radius * (1 + 1e-9)
+        # no edge across empty space: every probe point on every edge is inside the mesh or,
+        # where an edge cuts a concave corner, within a quarter particle size of the surface
+        probes = _edge_probes(g)
+        outside = ~WindingField(body.world_vertices(), body.faces).inside(probes)
+        surface = cKDTree(_surface_samples(body.world_vertices(), body.faces))
+        gap = surface.query(probes[outside])[0]
+        spacing = g.meta["resolved"]["spacing"]
+        assert outside.mean() < 0.01, (body.name, outside.mean())
+        assert gap.size == 0 or gap.max() < 0.25 * spacing, (body.name, gap.max(), spacing)
+    for mesh in ("duck", "bunny"):
+        a, b, c = counts[f"{mesh}_a"], counts[f"{mesh}_b"], counts[f"{mesh}_c"]
+        assert 20 <= a <= 150 and abs(a - b) <= 0.1 * a   # same max_radius: same count (edges
+        #                                                     may drop an isolated particle)
+        assert c > 5 * a                          # max_radius 0.4: (0.9 / 0.4)³ ≈ 11× as many
+        ga, gb = run.graphs[run.body(f"{mesh}_a")], run.graphs[run.body(f"{mesh}_b")]
+        assert gb.nbr_idx.size < ga.nbr_idx.size  # shorter max_distance_neighbors, fewer edges
+
+
+def test_generator_no_entanglement_after_drop(generator_runs):
+    """Seed: "a graph with small particles can lead to entanglement". After the drop no two
+    particles that are far apart at rest (different limbs) end up inside each other, and every
+    body keeps its shape."""
+    run = generator_runs[0]
+    last = run.x.shape[0] - 1
+    from opd_core.quaternion import quat_to_matrix_np
+    from scipy.spatial import cKDTree
+
+    for k, name in enumerate(run.names):
+        g = run.graphs[k]
+        x = run.part(k, run.x)[last]
+        rot = quat_to_matrix_np(run.part(k, run.q)[last])
+        reach = 2.0 * g.radii.max(axis=1)
+        stuck = 0
+        for i, j in cKDTree(x).query_pairs(r=float(g.radii.max())):
+            rest = np.linalg.norm(g.x[i] - g.x[j])
+            if rest < reach[i] + reach[j]:
+                continue                         # near at rest: same limb
+            local = rot[j].T @ (x[i] - x[j])
+            if np.sum((local / g.radii[j]) ** 2) < 1.0:
+                stuck += 1
+        assert stuck == 0, (name, stuck)
+        assert gallery.shape_error(run, k)[last] < 0.05, name
+
+
+# --------------------------------------------------------------------------- command
+def test_gallery_command_renders_a_picture(tmp_path):
+    """``python -m opd_core gallery -o OUT --only skinning`` writes the picture and gallery.json."""
+    out = tmp_path / "g"
+    proc = subprocess.run([sys.executable, "-m", "opd_core", "gallery", "-o", str(out), "--only", "skinning"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    png = out / "skinning.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "gallery.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "opd_core", "gallery", "-o", str(out), "--only", "nope"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "nope" in bad.stderr
