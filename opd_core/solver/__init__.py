@@ -1,0 +1,67 @@
+"""Oriented-particle solver (Müller & Chentanez 2011) on Position Based Dynamics, in numba.
+
+Public API (the bake driver, the add-on, the benchmarks and the tests use only these)::
+
+    from opd_core.solver import Material, Ground, SolverSettings, Model, State, Simulator, StepStats
+
+    settings = SolverSettings(fps=24.0, substeps=12, iterations=1, gravity=(0, 0, -9.81))
+    model = Model.build([graph_a, graph_b],                  # ParticleGraphs in WORLD space
+                        [Material(stiffness=1.0), Material(stiffness=0.05)],
+                        settings, ground=Ground(height=0.0),
+                        pins={1: [0, 5, 9]})                 # object -> graph-local indices
+    state = State.rest(model, velocity=[[0, 0, -2], [0, 0, 0]])   # per-object (K, 3) or None
+    sim = Simulator(model, settings)
+    sim.compile()                                            # -> JIT seconds (used stages only)
+    for frame in range(1, 49):
+        stats = sim.step(state, frame)                       # in place; StepStats
+
+- :class:`Material` ``(stiffness=0.5, damping=0.05, bounce=0.0, static_friction=0.5,
+  dynamic_friction=0.4, self_collision=True)``; stiffness 0.005 is soft, 1 is rigid. The numbers
+  mean the same at any substeps × iterations (XPBD compliance; see :mod:`.settings`).
+- :class:`Ground` ``(height=0.0, static_friction=0.6, dynamic_friction=0.5, bounce=0.0,
+  normal=(0, 0, 1))``.
+- :class:`SolverSettings` ``(fps=24.0, substeps=12, iterations=1, gravity=(0, 0, -9.81),
+  max_speed=500.0, max_rotation=0.5, contact_capacity=16, rotation_iterations=4)``.
+- :meth:`Model.build` ``(graphs, materials, settings, ground=None, pins=None, colliders=None)``:
+  ``model.object_offsets`` (K+1,), ``model.object_of_particle`` (N,), ``model.body_of_particle``
+  (N,) in input order; ``model.stages()`` says which stages run. Pins: ``{k: indices}``,
+  ``{k: (indices, target)}`` or ``{k: Pin(indices, target)}`` with ``target(t) -> (P, 3)``.
+- :class:`State` ``x, v, q, omega`` (N,3)/(N,3)/(N,4)/(N,3) float64 in input order (object k's
+  particles in its graph's order), ``time``; ``State.rest(model, velocity, angular_velocity)``,
+  ``copy()``, ``save(path)``, ``State.load(path)``.
+- :class:`Simulator` ``(model, settings)``: ``compile() -> seconds``, ``step(state, frame) ->
+  StepStats`` (raises :class:`~opd_core.errors.StabilityError` naming frame, body, particle and the
+  fix; the state passed in is then unchanged), ``stages()``.
+- :class:`StepStats`: ``max_speed, max_penetration, shape_residual, kinetic_energy,
+  potential_energy, guard_events``.
+
+Design, in one paragraph each (details in the module docstrings):
+
+- *Rigid at any resolution*: stiffness 1 makes a body one whole-body shape-matching cluster
+  (:mod:`.shape_matching`); every iteration ends with the exact best rigid transform, so the
+  neighbour distances do not change at 1k, 10k or 100k particles. Contacts enter that fit as
+  heavy (pivot) points. Soft bodies use the per-particle clusters of the paper.
+- *Material independent of the solver*: XPBD compliance per particle, α = 1/(m ω₀²) with
+  ω₀ from the stiffness (:mod:`.settings`); damping and bounce are rates / restitutions.
+- *Contacts*: ground half-space with the ellipsoid support distance; spatial hash + Minkowski
+  sum normal for particle pairs, speculative between bodies (no tunnelling), Coulomb friction
+  at position level (:mod:`.contacts`).
+- *Only what a scene uses*: each stage is its own kernel, called (and so compiled) only when
+  :meth:`Model.stages` says it is needed. Models under ``simulator.SERIAL_BELOW`` particles run
+  their kernels on one thread (thread start-up costs more than the work; same bits).
+
+Results are bit-identical across runs and for any ``NUMBA_NUM_THREADS``: kernels gather (each
+particle reads the clusters and contacts that concern it and writes only its own row) and body
+reductions use fixed chunks summed in order. Modules: :mod:`.settings`, :mod:`.model`,
+:mod:`.state`, :mod:`.integrate`, :mod:`.shape_matching`, :mod:`.contacts`, :mod:`.linalg`,
+:mod:`.simulator`.
+"""
+
+from __future__ import annotations
+
+from .model import Model, Pin
+from .settings import Ground, Material, SolverSettings
+from .simulator import Simulator, StepStats
+from .state import State
+
+__all__ = ["Material", "Ground", "SolverSettings", "Model", "Pin", "State", "Simulator", "StepStats"]

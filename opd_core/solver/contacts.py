@@ -1,0 +1,458 @@
+"""Contacts: ground plane, spatial-hash broad phase, ellipsoid–ellipsoid narrow phase, friction.
+
+Ground (plane n·x = height): the ellipsoid's support distance along n is √(nᵀ R D² Rᵀ n)
+(D = diag(a, b, c)); the plane is a half-space, so nothing can tunnel through it.
+
+Particle pairs (between bodies, and within a soft body between particles that are neither graph
+neighbours nor closer at rest than ``self_exclusion`` (2) times their bounding radii — those are
+kept apart by their clusters, and a contact between them would only fight the shape matching):
+
+- Broad phase: a spatial hash of the substep's start positions x with a counting sort, rebuilt
+  every substep, O(N); cells are as large as the widest particle plus the substep's largest motion.
+  A particle visits the 27 cells around it and skips entries of other cells that hash to the same
+  bucket, so each pair is seen exactly once from each side.
+- Narrow phase, at x: the contact normal n is where the centre line d = x_j − x_i pierces the
+  Minkowski sum of the two ellipsoids. Its support function is H(n) = h_i(n) + h_j(n) with
+  h(n) = √(nᵀ M n); the surface point with normal n is K(n) n with K = M_i/h_i + M_j/h_j, so we
+  iterate n ← normalize(K(n)⁻¹ d) (exact in one step for a sphere against an ellipsoid). The gap
+  along n is n·d − H(n). Unlike "radius along the centre line", this sees two flat ellipsoids
+  that meet off-axis. Both sides of a pair compute it in the same (lower index first) order and
+  get the same bits.
+- Speculative contacts between bodies: a pair is kept when its gap at x is below the relative
+  motion of the substep, and the constraint n·(p_i − p_j) ≥ H(n) with n fixed at x is enforced
+  on the predicted positions: two particles cannot pass through each other within a substep,
+  at any speed (the seed missed body–body contacts at h = 8e-3 s). Within one body (self
+  contacts) neighbours move together, so only pairs already within a small margin are kept and
+  the hash cells stay small.
+
+Corrections are Jacobi-averaged per particle and written to a separate buffer (never into another
+particle's row). Friction is Coulomb at position level (Macklin et al. 2014, §6.1): the tangential
+displacement of the substep is removed if it is below μ_s times the penetration, otherwise
+reduced by μ_k times the penetration. Bounce e: a contact whose approach A = −n·(p − x) this
+substep is above the resting threshold 2|g|h² is pushed out by P + e(2A − P) instead of its
+penetration P: e = 0 stops it at the surface, e = 1 reflects the whole substep's motion, so it
+leaves with up to e times its approach speed. No division by a speed anywhere (the seed's σ
+filter divided by |v| and gave NaN at rest); resting contacts stay quiet.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..jit import kernel, parallel_kernel, prange
+from .linalg import solve_sym3, support
+
+
+@parallel_kernel
+def ground_contacts(p, x, shape, inv_m, soft, bounce, nx, ny, nz, height, ground_bounce,
+                    rest_threshold, dp, depth):
+    """Push particles above the plane; soft ones in place, rigid ones into dp (for the fit)."""
+    n = p.shape[0]
+    for i in prange(n):
+        depth[i] = 0.0
+        if inv_m[i] == 0.0:
+            continue
+        sup = support(shape, i, nx, ny, nz)
+        d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
+        if d >= 0.0:
+            continue
+        pen = -d
+        depth[i] = pen
+        approach = nx * (x[i, 0] - p[i, 0]) + ny * (x[i, 1] - p[i, 1]) + nz * (x[i, 2] - p[i, 2])
+        push = pen
+        if approach > rest_threshold:
+            push += max(0.5 * (bounce[i] + ground_bounce) * (2.0 * approach - pen), 0.0)
+        if soft[i]:
+            p[i, 0] += push * nx
+            p[i, 1] += push * ny
+            p[i, 2] += push * nz
+        else:
+            dp[i, 0] += push * nx
+            dp[i, 1] += push * ny
+            dp[i, 2] += push * nz
+
+
+@parallel_kernel
+def ground_friction(p, x, dp, soft, depth, mu_s, mu_k, nx, ny, nz, ground_mu_s, ground_mu_k):
+    """Coulomb friction of the particles in ground contact (after :func:`ground_contacts`)."""
+    n = p.shape[0]
+    for i in prange(n):
+        pen = depth[i]
+        if pen == 0.0:
+            continue
+        ddx = p[i, 0] - x[i, 0]
+        ddy = p[i, 1] - x[i, 1]
+        ddz = p[i, 2] - x[i, 2]
+        if not soft[i]:
+            ddx += dp[i, 0]
+            ddy += dp[i, 1]
+            ddz += dp[i, 2]
+        dn = ddx * nx + ddy * ny + ddz * nz
+        tx = ddx - dn * nx
+        ty = ddy - dn * ny
+        tz = ddz - dn * nz
+        t = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if t == 0.0:
+            continue
+        ms = 0.5 * (mu_s[i] + ground_mu_s)
+        mk = 0.5 * (mu_k[i] + ground_mu_k)
+        if t < ms * pen:
+            f = 1.0
+        else:
+            f = min(mk * pen / t, 1.0)
+        if soft[i]:
+            p[i, 0] -= f * tx
+            p[i, 1] -= f * ty
+            p[i, 2] -= f * tz
+        else:
+            dp[i, 0] -= f * tx
+            dp[i, 1] -= f * ty
+            dp[i, 2] -= f * tz
+
+
+@kernel
+def _hash(cx, cy, cz, mask):
+    h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
+    return h & mask
+
+
+@kernel
+def max_velocity_deviation(v, m):
+    """max |v_i − v̄|² over finite velocities, v̄ the mass-weighted mean (a NaN is the guard's)."""
+    n = v.shape[0]
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    sm = 0.0
+    for i in range(n):
+        if math.isfinite(v[i, 0] + v[i, 1] + v[i, 2]):
+            sx += m[i] * v[i, 0]
+            sy += m[i] * v[i, 1]
+            sz += m[i] * v[i, 2]
+            sm += m[i]
+    if sm == 0.0:
+        return 0.0
+    sx /= sm
+    sy /= sm
+    sz /= sm
+    out = 0.0
+    for i in range(n):
+        d = (v[i, 0] - sx) ** 2 + (v[i, 1] - sy) ** 2 + (v[i, 2] - sz) ** 2
+        if d > out:  # False for NaN
+            out = d
+    return out
+
+
+@kernel
+def body_boxes(x, body_ptr, reach, out):
+    """Bounding box of each body's centres, grown by ``reach``: (B, 6) = (lo, hi)."""
+    for b in range(body_ptr.shape[0] - 1):
+        for c in range(3):
+            out[b, c] = math.inf
+            out[b, 3 + c] = -math.inf
+        for i in range(body_ptr[b], body_ptr[b + 1]):
+            for c in range(3):
+                out[b, c] = min(out[b, c], x[i, c])
+                out[b, 3 + c] = max(out[b, 3 + c], x[i, c])
+        for c in range(3):
+            out[b, c] -= reach
+            out[b, 3 + c] += reach
+
+
+@parallel_kernel
+def mark_active(x, body_s, self_s, boxes, active):
+    """active[i]: i self-collides or lies in another body's box; returns the count."""
+    n = x.shape[0]
+    count = 0
+    for i in prange(n):
+        hit = self_s[i]
+        if not hit:
+            for b in range(boxes.shape[0]):
+                if b != body_s[i] and boxes[b, 0] <= x[i, 0] <= boxes[b, 3] and (
+                        boxes[b, 1] <= x[i, 1] <= boxes[b, 4]) and boxes[b, 2] <= x[i, 2] <= boxes[b, 5]:
+                    hit = True
+                    break
+        active[i] = hit
+        if hit:
+            count += 1
+    return count
+
+
+@kernel
+def _cell(coordinate, inv_cell):
+    c = coordinate * inv_cell
+    if not (abs(c) < 1.0e15):  # NaN/Inf/huge: park it in cell 0 (the guard reports it)
+        return 0
+    return int(math.floor(c))
+
+
+@kernel
+def build_grid(x, inv_cell, mask, cells, keys, starts, order):
+    """Counting sort of particles by hashed cell (serial, O(N), deterministic)."""
+    n = x.shape[0]
+    for k in range(starts.shape[0]):
+        starts[k] = 0
+    for i in range(n):
+        cx = _cell(x[i, 0], inv_cell)
+        cy = _cell(x[i, 1], inv_cell)
+        cz = _cell(x[i, 2], inv_cell)
+        cells[i, 0] = cx
+        cells[i, 1] = cy
+        cells[i, 2] = cz
+        key = _hash(cx, cy, cz, mask)
+        keys[i] = key
+        starts[key + 1] += 1
+    for k in range(1, starts.shape[0]):
+        starts[k] += starts[k - 1]
+    fill = starts[:-1].copy()
+    for i in range(n):
+        key = keys[i]
+        order[fill[key]] = i
+        fill[key] += 1
+
+
+@kernel
+def _is_neighbour(i, j, nbr_ptr, nbr_idx):
+    lo = nbr_ptr[i]
+    hi = nbr_ptr[i + 1]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        v = nbr_idx[mid]
+        if v == j:
+            return True
+        if v < j:
+            lo = mid + 1
+        else:
+            hi = mid
+    return False
+
+
+@kernel
+def ellipsoid_normal(shape, a, b, dx, dy, dz, iterations):
+    """Normal of the Minkowski sum of ellipsoids a and b where the ray d (a → b) pierces it."""
+    dl = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if dl == 0.0:
+        return 0.0, 0.0, 1.0
+    nx, ny, nz = dx / dl, dy / dl, dz / dl
+    for _ in range(iterations):
+        ha = support(shape, a, nx, ny, nz)
+        hb = support(shape, b, nx, ny, nz)
+        ia = 1.0 / ha
+        ib = 1.0 / hb
+        kx, ky, kz = solve_sym3(
+            shape[a, 0] * ia + shape[b, 0] * ib, shape[a, 1] * ia + shape[b, 1] * ib,
+            shape[a, 2] * ia + shape[b, 2] * ib, shape[a, 3] * ia + shape[b, 3] * ib,
+            shape[a, 4] * ia + shape[b, 4] * ib, shape[a, 5] * ia + shape[b, 5] * ib,
+            dx, dy, dz)
+        kl = math.sqrt(kx * kx + ky * ky + kz * kz)
+        if not kl > 0.0:
+            break
+        nx, ny, nz = kx / kl, ky / kl, kz / kl
+    return nx, ny, nz
+
+
+@kernel
+def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
+                       nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
+                       cand_j, cand_n, cand_h, cand_count, overflow):
+    """Candidates of particle i (the body of :func:`find_contacts`)."""
+    cap = cand_j.shape[1]
+    ii = i
+    count = 0
+    lost = 0
+    if not active[i]:
+        cand_count[i] = 0
+        overflow[i] = 0
+        return
+    ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
+    for ox in range(-1, 2):
+        for oy in range(-1, 2):
+            for oz in range(-1, 2):
+                cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
+                key = _hash(cx, cy, cz, mask)
+                for e in range(starts[key], starts[key + 1]):
+                    j = order[e]
+                    if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
+                        continue
+                    if not active[j]:
+                        continue
+                    if inv_m[i] == 0.0 and inv_m[j] == 0.0:
+                        continue
+                    same = body_s[i] == body_s[j]
+                    if same and not (self_s[i] and self_s[j]):
+                        continue
+                    a = j
+                    b = ii
+                    if ii < j:
+                        a = ii
+                        b = j
+                    dx = x[b, 0] - x[a, 0]
+                    dy = x[b, 1] - x[a, 1]
+                    dz = x[b, 2] - x[a, 2]
+                    rvx = v[b, 0] - v[a, 0]
+                    rvy = v[b, 1] - v[a, 1]
+                    rvz = v[b, 2] - v[a, 2]
+                    reach = bound[a] + bound[b] + margin
+                    if not same:
+                        # speculative over the substep's relative motion between bodies;
+                        # within a body neighbours move together (and the cells stay small)
+                        reach += h * math.sqrt(rvx * rvx + rvy * rvy + rvz * rvz)
+                    # the cheap distance test first: most of the 27 cells' entries are far
+                    if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+                        continue
+                    if same:
+                        rx = x_rest[j, 0] - x_rest[i, 0]
+                        ry = x_rest[j, 1] - x_rest[i, 1]
+                        rz = x_rest[j, 2] - x_rest[i, 2]
+                        rb = self_exclusion * (bound[i] + bound[j])
+                        if rx * rx + ry * ry + rz * rz < rb * rb:
+                            continue  # near each other at rest: the clusters handle them
+                        if _is_neighbour(i, j, nbr_ptr, nbr_idx):
+                            continue
+                    nx, ny, nz = ellipsoid_normal(shape, a, b, dx, dy, dz, normal_iterations)
+                    hs = support(shape, a, nx, ny, nz) + support(shape, b, nx, ny, nz)
+                    gap = nx * dx + ny * dy + nz * dz - hs
+                    approach = -(nx * rvx + ny * rvy + nz * rvz) * h
+                    if body_s[a] == body_s[b]:
+                        approach = 0.0
+                    if not (gap <= max(approach, 0.0) + margin):
+                        continue
+                    if count < cap:
+                        # normal pointing from j to i
+                        sgn = 1.0 if ii == b else -1.0
+                        cand_j[i, count] = j
+                        cand_n[i, count, 0] = sgn * nx
+                        cand_n[i, count, 1] = sgn * ny
+                        cand_n[i, count, 2] = sgn * nz
+                        cand_h[i, count] = hs
+                        count += 1
+                    else:
+                        lost += 1
+    # candidate order = ascending j, whatever the hash layout (Gauss–Seidel in pair_contacts)
+    for a1 in range(1, count):
+        k = a1
+        while k > 0 and cand_j[i, k - 1] > cand_j[i, k]:
+            tj = cand_j[i, k]
+            cand_j[i, k] = cand_j[i, k - 1]
+            cand_j[i, k - 1] = tj
+            th = cand_h[i, k]
+            cand_h[i, k] = cand_h[i, k - 1]
+            cand_h[i, k - 1] = th
+            for d in range(3):
+                tn = cand_n[i, k, d]
+                cand_n[i, k, d] = cand_n[i, k - 1, d]
+                cand_n[i, k - 1, d] = tn
+            k -= 1
+    cand_count[i] = count
+    overflow[i] = lost
+
+
+@parallel_kernel
+def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
+                  nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
+                  cand_j, cand_n, cand_h, cand_count, overflow):
+    """Speculative contact candidates of every particle (both sides of each pair)."""
+    n = x.shape[0]
+    for i in prange(n):
+        _particle_contacts(np.int64(i), x, v, shape, bound, cells, keys, starts, order, mask, body_s,
+                           self_s, active, nbr_ptr, nbr_idx, x_rest, inv_m, h, margin,
+                           normal_iterations, self_exclusion, cand_j, cand_n, cand_h, cand_count,
+                           overflow)
+
+
+@parallel_kernel
+def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, bounce, mu_s,
+                  mu_k, rest_threshold, use_friction, sweeps, self_relax, depth):
+    """Contact (and friction) correction of each particle from all its contacts, added to dp.
+
+    Between particles the update is Jacobi (each side takes its share w_i / (w_i + w_j) of the
+    violation, the other side the rest). Over one particle's own contacts it is Gauss–Seidel in
+    candidate order, ``sweeps`` times: a particle wedged between several others (or against a
+    pinned wall of spheres) gets a correction that resolves all of them, not their mean, so a
+    fast body cannot end a substep half inside another and slip through on the next one.
+    Friction then uses each contact's penetration, Jacobi-averaged over the active contacts.
+
+    Self contacts are frictionless: in a squeezed soft body they are mostly interior particles
+    pressed together, and friction there would lock the body in its squeezed shape.
+
+    Self contacts (both particles in one body) stop the approach of the substep fully but push
+    out an overlap that was already there at x by only ``self_relax`` of it per substep: a soft
+    body squeezed by an impact would otherwise fire its particles apart (the "bodies fly after
+    impacts" of the seed) when its non-neighbouring particles are pushed out in one substep.
+    """
+    n = p.shape[0]
+    for i in prange(n):
+        wi = contact_w[i]
+        depth[i] = 0.0
+        if wi == 0.0 or cand_count[i] == 0:
+            continue
+        ox = 0.0
+        oy = 0.0
+        oz = 0.0
+        for sweep in range(sweeps):
+            for c in range(cand_count[i]):
+                j = cand_j[i, c]
+                nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
+                C0 = (nx * (p[i, 0] - p[j, 0]) + ny * (p[i, 1] - p[j, 1])
+                      + nz * (p[i, 2] - p[j, 2]) - cand_h[i, c])
+                if C0 >= 0.0:
+                    continue
+                if body_s[i] == body_s[j]:
+                    # self contact: resolve the substep's approach and a part of the old overlap
+                    un = (nx * ((p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0]))
+                          + ny * ((p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1]))
+                          + nz * ((p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])))
+                    C0 = max(C0, -(max(-un, 0.0) + self_relax * (-C0)))
+                # the other side moves away by its share (1 − s)·pen in its own row
+                share = wi / (wi + contact_w[j])
+                C = C0 + nx * ox + ny * oy + nz * oz - (1.0 - share) * C0
+                if C >= 0.0:
+                    continue
+                ox -= C * nx
+                oy -= C * ny
+                oz -= C * nz
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        active = 0
+        for c in range(cand_count[i]):
+            j = cand_j[i, c]
+            nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
+            rx = p[i, 0] - p[j, 0]
+            ry = p[i, 1] - p[j, 1]
+            rz = p[i, 2] - p[j, 2]
+            C = nx * rx + ny * ry + nz * rz - cand_h[i, c]
+            if C >= 0.0:
+                continue
+            pen = -C
+            depth[i] = max(depth[i], pen)
+            share = wi / (wi + contact_w[j])
+            ux = (p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0])
+            uy = (p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1])
+            uz = (p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])
+            un = ux * nx + uy * ny + uz * nz
+            if -un > rest_threshold:
+                e = max(0.5 * (bounce[i] + bounce[j]) * (-2.0 * un - pen), 0.0)
+                sx += share * e * nx
+                sy += share * e * ny
+                sz += share * e * nz
+            if use_friction and body_s[i] != body_s[j]:
+                tx = ux - un * nx
+                ty = uy - un * ny
+                tz = uz - un * nz
+                t = math.sqrt(tx * tx + ty * ty + tz * tz)
+                if t > 0.0:
+                    ms = 0.5 * (mu_s[i] + mu_s[j])
+                    mk = 0.5 * (mu_k[i] + mu_k[j])
+                    f = 1.0 if t < ms * pen else min(mk * pen / t, 1.0)
+                    sx -= share * f * tx
+                    sy -= share * f * ty
+                    sz -= share * f * tz
+            active += 1
+        if active > 0:
+            inv = 1.0 / active
+            dp[i, 0] += ox + sx * inv
+            dp[i, 1] += oy + sy * inv
+            dp[i, 2] += oz + sz * inv

@@ -1,0 +1,179 @@
+"""Materials, ground and solver settings: frozen dataclasses validated on construction.
+
+Material parameters mean the same thing at any ``substeps`` × ``iterations``:
+
+- ``stiffness`` s ∈ [0, 1] keeps the seed project's meaning at its reference step
+  ``REFERENCE_STEP`` = 1/300 s with one iteration, where plain PBD moved a particle the fraction
+  s of the way to its goal per step. We turn that into an XPBD compliance (Macklin et al. 2016):
+  each particle is tied to its shape-matching goal by a spring of angular frequency
+  ω₀ = √(s / (1 − s)) / REFERENCE_STEP, i.e. compliance α = 1 / (m ω₀²). With XPBD's λ the result
+  no longer depends on the iteration count, and as substeps shrink it converges to the motion of
+  that spring system. s = 1 is rigid (α = 0, see :mod:`.shape_matching`).
+- ``damping`` d ∈ [0, 1) is the fraction of the non-rigid velocity removed per reference step;
+  a substep h removes 1 − (1 − d)^(h / REFERENCE_STEP).
+- ``bounce`` e ∈ [0, 1] is a restitution: the normal approach velocity of a new contact comes back
+  as e times itself. It replaces the seed's σ filter (σ = 1000 ≈ e = 1, σ = 0.01 ≈ e = 0) and never
+  divides by a speed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .. import validate as V
+from ..errors import InputError
+
+#: Step of the seed project (s) at which ``stiffness`` and ``damping`` keep their old meaning.
+REFERENCE_STEP = 1.0 / 300.0
+
+
+def spring_omega(stiffness: float) -> float:
+    """Angular frequency ω₀ (rad/s) of the goal spring of a material with ``stiffness`` < 1."""
+    s = float(stiffness)
+    if s >= 1.0:
+        return math.inf
+    return math.sqrt(s / (1.0 - s)) / REFERENCE_STEP
+
+
+def compliance_ratio(stiffness: float, h: float) -> float:
+    """β = α̃ / w = 1 / (ω₀ h)²: the mass-free XPBD compliance of one substep h (0 = rigid)."""
+    s = float(stiffness)
+    if s >= 1.0:
+        return 0.0
+    if s <= 0.0:
+        return math.inf
+    return 1.0 / (spring_omega(s) * h) ** 2
+
+
+def damping_per_substep(damping: float, h: float) -> float:
+    """Fraction of the non-rigid velocity removed in one substep of length h."""
+    return 1.0 - (1.0 - float(damping)) ** (h / REFERENCE_STEP)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Per-object material. See the module docstring for what the numbers mean.
+
+    Parameters
+    ----------
+    stiffness : float in [0, 1]
+        0.005 is a soft body, 1 a rigid one (whole-body rigid projection).
+    damping : float in [0, 1)
+        Non-rigid velocity removed per 1/300 s (PBD 2007 damping: rigid motion survives).
+    bounce : float in [0, 1]
+        Restitution of contacts (ground and particle–particle, averaged with the other side).
+    static_friction, dynamic_friction : float >= 0
+        Coulomb coefficients; the contact uses the mean of both sides.
+    self_collision : bool
+        Contacts between non-neighbouring particles of the same body. Has no effect at
+        stiffness 1 (a rigid body cannot touch itself).
+    """
+
+    stiffness: float = 0.5
+    damping: float = 0.05
+    bounce: float = 0.0
+    static_friction: float = 0.5
+    dynamic_friction: float = 0.4
+    self_collision: bool = True
+
+    def __post_init__(self) -> None:
+        w = "material"
+        object.__setattr__(self, "stiffness", V.in_range("stiffness", self.stiffness, 0.0, 1.0, w,
+                                                         "0.005 is soft, 1 is rigid"))
+        d = V.in_range("damping", self.damping, 0.0, 1.0, w)
+        if d >= 1.0:
+            raise InputError(f"{w}: damping = {self.damping!r} must be < 1; use e.g. 0.9")
+        object.__setattr__(self, "damping", d)
+        object.__setattr__(self, "bounce", V.in_range("bounce", self.bounce, 0.0, 1.0, w))
+        object.__setattr__(self, "static_friction",
+                           V.non_negative("static_friction", self.static_friction, "", w))
+        object.__setattr__(self, "dynamic_friction",
+                           V.non_negative("dynamic_friction", self.dynamic_friction, "", w))
+        if not isinstance(self.self_collision, bool):
+            raise InputError(f"{w}: self_collision = {self.self_collision!r} must be True or False")
+
+    @property
+    def rigid(self) -> bool:
+        return self.stiffness >= 1.0
+
+
+@dataclass(frozen=True)
+class Ground:
+    """Infinite ground plane {x : n·x = height} with its own friction and bounce.
+
+    ``normal`` defaults to +z (Blender's up); another unit normal gives a tilted ground.
+    """
+
+    height: float = 0.0
+    static_friction: float = 0.6
+    dynamic_friction: float = 0.5
+    bounce: float = 0.0
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        w = "ground"
+        object.__setattr__(self, "height", V.number("height", self.height, w))
+        object.__setattr__(self, "static_friction",
+                           V.non_negative("static_friction", self.static_friction, "", w))
+        object.__setattr__(self, "dynamic_friction",
+                           V.non_negative("dynamic_friction", self.dynamic_friction, "", w))
+        object.__setattr__(self, "bounce", V.in_range("bounce", self.bounce, 0.0, 1.0, w))
+        try:
+            n = tuple(V.number(f"normal[{k}]", c, w) for k, c in enumerate(self.normal))
+        except TypeError:
+            raise InputError(f"{w}: normal = {self.normal!r} must be three numbers") from None
+        length = math.sqrt(sum(c * c for c in n))
+        if len(n) != 3 or length < 1e-9:
+            raise InputError(f"{w}: normal = {self.normal!r} must be a non-zero 3-vector")
+        object.__setattr__(self, "normal", tuple(c / length for c in n))
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Time stepping: one frame = ``substeps`` substeps of ``iterations`` solver iterations.
+
+    Prefer substeps over iterations (Macklin et al. 2019, "Small Steps in Physics Simulation").
+    The defaults (12 × 1 at 24 fps: h = 1/288 s) stop a body hitting the ground or another body
+    at 20 m/s (contacts are speculative over the substep's motion, see :mod:`.contacts`).
+
+    ``max_speed`` (m/s) is the stability guard's runaway threshold; ``max_rotation`` (rad) the
+    clamp on |ω|·h per substep; ``contact_capacity`` the contacts kept per particle.
+    """
+
+    fps: float = 24.0
+    substeps: int = 12
+    iterations: int = 1
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    max_speed: float = 500.0
+    max_rotation: float = 0.5
+    contact_capacity: int = 16
+    rotation_iterations: int = 4
+
+    def __post_init__(self) -> None:
+        w = "solver"
+        object.__setattr__(self, "fps", V.positive("fps", self.fps, "frames per second", w))
+        object.__setattr__(self, "substeps", V.positive_int("substeps", self.substeps, w))
+        object.__setattr__(self, "iterations", V.positive_int("iterations", self.iterations, w))
+        try:
+            g = tuple(V.number(f"gravity[{k}]", c, w) for k, c in enumerate(self.gravity))
+        except TypeError:
+            raise InputError(f"{w}: gravity = {self.gravity!r} must be three numbers") from None
+        if len(g) != 3:
+            raise InputError(f"{w}: gravity = {self.gravity!r} must have 3 components (m/s²)")
+        object.__setattr__(self, "gravity", g)
+        object.__setattr__(self, "max_speed", V.positive("max_speed", self.max_speed, "m/s", w))
+        object.__setattr__(self, "max_rotation",
+                           V.positive("max_rotation", self.max_rotation, "rad per substep", w))
+        object.__setattr__(self, "contact_capacity",
+                           V.positive_int("contact_capacity", self.contact_capacity, w))
+        object.__setattr__(self, "rotation_iterations",
+                           V.positive_int("rotation_iterations", self.rotation_iterations, w))
+
+    @property
+    def frame_time(self) -> float:
+        return 1.0 / self.fps
+
+    @property
+    def substep_time(self) -> float:
+        return 1.0 / (self.fps * self.substeps)

@@ -1,0 +1,322 @@
+"""The step driver: one frame = substeps × iterations, with only the stages the model uses.
+
+The outer loops stay in Python (as in umap): each stage is its own module-level numba kernel,
+compiled lazily on its first call and cached on disk, so a scene without ground, contacts,
+friction, damping or pins neither runs nor compiles those kernels (:meth:`Simulator.compile`
+reports the JIT time; ``bench/bench_step.py`` measures the saving).
+
+One substep of length h:
+
+1. predict: v += h g, p = x + h v, q_p = exp(ω h) q (|ω|h clamped); pins to their targets;
+2. contacts of the substep: support shape matrices, spatial hash + narrow phase (speculative);
+3. ``iterations`` times: soft shape matching (clusters → gathered XPBD goals), ground contacts
+   and friction, pair contacts and friction, then the rigid fit of every rigid body (which takes
+   its contact corrections in as a rigid-body response);
+4. v = (p − x)/h, ω from the shortest arc, x = p; PBD damping of non-rigid motion;
+5. stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
+   :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from ..errors import StabilityError
+from ..quaternion import quat_conjugate_np, quat_multiply_np
+from . import contacts as C
+from . import integrate as I
+from . import shape_matching as SM
+from .model import HEAVY, Model
+
+#: Models smaller than this run single-threaded (see :meth:`Simulator.step`).
+SERIAL_BELOW = 16384
+#: Fraction of an old self-contact overlap pushed out per substep (see contacts.pair_contacts).
+SELF_RELAX = 0.05
+#: Same-body pairs closer at rest than this × their bounding radii never self-collide.
+SELF_EXCLUSION = 2.0
+#: Gauss–Seidel sweeps over one particle's own contacts (see contacts.pair_contacts).
+CONTACT_SWEEPS = 2
+from .settings import SolverSettings, compliance_ratio, damping_per_substep
+from .state import State
+
+
+@dataclass
+class StepStats:
+    """What one frame did: for progress bars, reports and the tests.
+
+    ``max_penetration`` is the deepest contact seen in the last iteration (m),
+    ``shape_residual`` the RMS distance of soft particles to their mean goal (m), energies in J
+    (kinetic: translational ½ m v²; potential: −m g·x), ``guard_events`` notes such as dropped
+    contacts.
+    """
+
+    max_speed: float = 0.0
+    max_penetration: float = 0.0
+    shape_residual: float = 0.0
+    kinetic_energy: float = 0.0
+    potential_energy: float = 0.0
+    guard_events: list = field(default_factory=list)
+
+
+class Simulator:
+    """Advances a :class:`State` of a :class:`Model`; see the module docstring."""
+
+    def __init__(self, model: Model, settings: SolverSettings | None = None):
+        self.model = model
+        self.settings = settings or model.settings
+        n = model.particle_count
+        s = self.settings
+        self.h = 1.0 / (s.fps * s.substeps)
+        self.beta_s = np.array([compliance_ratio(k, self.h) for k in model.stiffness_s]) if n else np.zeros(0)
+        self.damping_factor = np.array(
+            [0.0 if r else damping_per_substep(d, self.h) for d, r in zip(model.body_damping, model.body_rigid)])
+        self.uses_damping = bool(np.any(self.damping_factor > 0.0))
+        g = np.asarray(s.gravity, dtype=np.float64)
+        self.rest_threshold = 2.0 * float(np.linalg.norm(g)) * self.h * self.h
+        # buffers (solver order)
+        z = np.zeros
+        self.x, self.v, self.q, self.omega = z((n, 3)), z((n, 3)), z((n, 4)), z((n, 3))
+        self.p, self.qp = z((n, 3)), z((n, 4))
+        self.dp = z((n, 3))
+        self.moments = z((n, 9)) if model.uses_soft else z((0, 9))
+        self.depth_ground, self.depth_pairs = z(n), z(n)
+        self.residual = z(n)
+        if model.uses_soft:
+            self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
+            self.lam = z((n, 3))
+        if model.uses_ground or model.uses_pairs or self.uses_damping:
+            self.shape = z((n, 6))
+        if model.uses_pairs:
+            cap = s.contact_capacity
+            self.cand_j = np.zeros((n, cap), dtype=np.int64)
+            self.cand_n = z((n, cap, 3))
+            self.cand_h = z((n, cap))
+            self.cand_count = np.zeros(n, dtype=np.int64)
+            self.overflow = np.zeros(n, dtype=np.int64)
+            table = 1 << max(4, int(math.ceil(math.log2(2 * n))))
+            self.grid_mask = table - 1
+            self.grid_starts = np.zeros(table + 1, dtype=np.int64)
+            self.grid_cells = np.zeros((n, 3), dtype=np.int64)
+            self.grid_keys = np.zeros(n, dtype=np.int64)
+            self.grid_order = np.zeros(n, dtype=np.int64)
+            self.contact_margin = 0.1 * float(model.bound_s.mean())
+            self.active = np.zeros(n, dtype=np.bool_)
+            self.body_boxes = np.zeros((model.body_count, 6))
+        nb = model.body_count
+        self.body_centre, self.body_quat = z((nb, 3)), z((nb, 4))
+        self.body_quat[:, 0] = 1.0
+        self.chunk_sums = z((model.chunk_start.shape[0], SM.NSUM))
+        if self.uses_damping:
+            self.damp_sums = z((model.chunk_start.shape[0], 16))
+            self.body_motion = z((nb, 9))
+            self.damp_active = self.damping_factor > 0.0
+        if model.uses_ground:
+            self.ground_n = tuple(float(c) for c in model.ground.normal)
+        self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
+
+    # ------------------------------------------------------------------ public
+    def stages(self) -> dict[str, bool]:
+        out = self.model.stages()
+        out["damping"] = self.uses_damping
+        return out
+
+    def compile(self) -> float:
+        """JIT (or load from the cache) the kernels of the stages this model uses; seconds."""
+        t0 = time.perf_counter()
+        state = State.rest(self.model)
+        self._load(state)
+        self._substep(state.time, 0)
+        I.first_unstable(self.x, self.v, self.q, self.settings.max_speed)
+        I.frame_energies(self.x, self.v, self.model.m_s, *self.settings.gravity)
+        return time.perf_counter() - t0
+
+    def step(self, state: State, frame: int = 0) -> StepStats:
+        """Advance ``state`` in place by one frame; raises StabilityError (state unchanged).
+
+        Models with fewer than ``SERIAL_BELOW`` particles run their kernels on one thread: waking
+        the worker threads costs more than the work, and results are the same bits either way.
+        """
+        if self.model.particle_count >= SERIAL_BELOW:
+            return self._step(state, frame)
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            return self._step(state, frame)
+        finally:
+            numba.set_num_threads(threads)
+
+    def _step(self, state: State, frame: int) -> StepStats:
+        self._load(state)
+        s = self.settings
+        stats = StepStats()
+        lost = 0
+        for sub in range(s.substeps):
+            lost += self._substep(state.time + sub * self.h, sub)
+            bad = I.first_unstable(self.x, self.v, self.q, s.max_speed)
+            if bad >= 0:
+                self._raise_unstable(bad, frame, sub)
+        if lost:
+            stats.guard_events.append(
+                f"frame {frame}: {lost} particle contacts were dropped (more than "
+                f"contact_capacity = {s.contact_capacity} per particle); raise contact_capacity")
+        model = self.model
+        I.gather_state(self.x, self.v, self.q, self.omega, model.inv_perm,
+                       state.x, state.v, state.q, state.omega)
+        state.time += s.substeps * self.h
+        vmax2, kinetic, potential = I.frame_energies(self.x, self.v, model.m_s, *s.gravity)
+        stats.max_speed = math.sqrt(vmax2)
+        stats.kinetic_energy = kinetic
+        stats.potential_energy = potential
+        stats.max_penetration = float(max(self.depth_ground.max(), self.depth_pairs.max()))
+        if model.uses_soft:
+            r = self.residual[model.soft_s]
+            stats.shape_residual = float(np.sqrt(np.mean(r * r)))
+        return stats
+
+    # ------------------------------------------------------------------ internals
+    def _load(self, state: State) -> None:
+        model = self.model
+        perm = model.perm
+        I.gather_state(state.x, state.v, state.q, state.omega, perm,
+                       self.x, self.v, self.q, self.omega)
+        self.depth_ground[:] = 0.0
+        self.depth_pairs[:] = 0.0
+        if model.uses_rigid:
+            # body pose T = mass centre (the image of the rest mass centre); the rotation is
+            # warm-started from the predicted orientations in every substep
+            first = model.body_ptr_s[:-1]
+            w = model.m_s
+            self.body_centre[:] = np.add.reduceat(w[:, None] * self.x, first, axis=0) / model.body_mass[:, None]
+            self.body_quat[:] = quat_multiply_np(self.q[first], self._q_rest_conj_first)
+
+    def _rigid_fit(self, p) -> None:
+        model = self.model
+        SM.rigid_chunk_sums(p, self.dp, model.m_s, model.pinned_s, model.rest_rel_s,
+                            model.chunk_start, model.chunk_end, model.chunk_body, model.body_rigid,
+                            model.body_mass, HEAVY, self.body_centre, self.chunk_sums)
+        SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, model.body_rigid,
+                              model.body_ellipsoids, self.body_centre, self.body_quat, self.settings.rotation_iterations)
+
+    def _substep(self, t0: float, sub: int) -> int:
+        model, s, h = self.model, self.settings, self.h
+        gx, gy, gz = s.gravity
+        x, v, q, omega, p, qp = self.x, self.v, self.q, self.omega, self.p, self.qp
+        I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp)
+        if model.uses_pins:
+            for _k, idx, target in model.pin_groups:
+                if target is not None:
+                    p[idx] = np.asarray(target(t0 + h), dtype=np.float64).reshape(-1, 3)
+        contacts = model.uses_ground or model.uses_pairs
+        if contacts or self.uses_damping:
+            I.shape_matrices(q, model.radii_s, self.shape)
+        lost = 0
+        if model.uses_pairs:
+            lost = self._find_pairs()
+        if model.uses_soft:
+            self.lam[:] = 0.0
+        if model.uses_rigid:
+            # warm start each body's rotation from its predicted orientation exp(ωh)·q: the
+            # extraction then only has to find the small residual, and spin is not lost
+            first = model.body_ptr_s[:-1]
+            self.body_quat[:] = quat_multiply_np(qp[first], self._q_rest_conj_first)
+        for _ in range(s.iterations):
+            if model.uses_soft:
+                SM.ellipsoid_moments(qp, model.q_rest_s, model.radii_s, model.cluster_w_s,
+                                     model.soft_s, self.moments)
+                SM.cluster_rotations(p, qp, model.q_rest_s, model.x_rest_s, self.moments,
+                                     model.cluster_w_s, model.cluster_wsum_s,
+                                     model.cluster_rest_centre_s, model.nbr_ptr_s, model.nbr_idx_s,
+                                     model.soft_s, s.rotation_iterations, self.centre, self.rot,
+                                     self.quat)
+                SM.gather_goals(p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot,
+                                self.quat, model.cluster_rest_centre_s, model.nbr_ptr_s,
+                                model.nbr_idx_s, model.soft_s, model.inv_m_s, self.beta_s,
+                                self.lam, self.residual)
+            if contacts:
+                self.dp[:] = 0.0
+            if model.uses_ground:
+                g = model.ground
+                nx, ny, nz = self.ground_n
+                C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.bounce_s,
+                                  nx, ny, nz, g.height, g.bounce, self.rest_threshold, self.dp,
+                                  self.depth_ground)
+                if model.uses_friction:
+                    C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
+                                      model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
+            if model.uses_pairs:
+                C.pair_contacts(p, x, self.dp, self.cand_j, self.cand_n, self.cand_h,
+                                self.cand_count, model.contact_w_s, model.body_s, model.bounce_s,
+                                model.mu_s_s, model.mu_k_s, self.rest_threshold,
+                                model.uses_friction, CONTACT_SWEEPS, SELF_RELAX, self.depth_pairs)
+                if model.uses_soft:
+                    SM.apply_soft_corrections(p, self.dp, model.soft_s)
+            if model.uses_rigid:
+                if not contacts:
+                    self.dp[:] = 0.0
+                self._rigid_fit(p)
+                SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
+                               model.rigid_s, self.body_centre, self.body_quat)
+        I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
+        if self.uses_damping:
+            I.damping_chunk_sums(x, v, omega, model.m_s, self.shape,
+                                 model.chunk_start, model.chunk_end, model.chunk_body,
+                                 model.body_ptr_s, self.damp_active, self.damp_sums)
+            I.damping_bodies(self.damp_sums, model.body_chunk_ptr, self.damp_active,
+                             model.body_ptr_s, x, self.body_motion)
+            I.damping_apply(x, v, model.body_s, model.inv_m_s, self.body_motion, self.damping_factor)
+        return lost
+
+    def _find_pairs(self) -> int:
+        """Broad + narrow phase of the substep; returns the number of dropped contacts.
+
+        Only particles that can touch something are searched: those of self-colliding bodies
+        and those inside another body's bounding box. The hash cells grow with the largest
+        velocity *relative to the mean* (bodies falling together need no larger cells).
+        """
+        model, h = self.model, self.h
+        x, v = self.x, self.v
+        dev = 0.0
+        if model.uses_inter_body:
+            dev = math.sqrt(C.max_velocity_deviation(v, model.m_s))
+        bound = float(model.bound_s.max())
+        reach = 2.0 * bound + 2.0 * dev * h + self.contact_margin
+        active = self.active
+        if model.body_count <= 64:
+            C.body_boxes(x, model.body_ptr_s, reach, self.body_boxes)
+            n_active = C.mark_active(x, model.body_s, model.self_collision_s, self.body_boxes, active)
+        else:
+            active[:] = True
+            n_active = model.particle_count
+        if n_active == 0:
+            self.cand_count[:] = 0
+            return 0
+        cell = 2.0 * bound + 2.0 * dev * h + self.contact_margin
+        C.build_grid(x, 1.0 / cell, self.grid_mask, self.grid_cells, self.grid_keys,
+                     self.grid_starts, self.grid_order)
+        C.find_contacts(x, v, self.shape, model.bound_s, self.grid_cells, self.grid_keys,
+                        self.grid_starts, self.grid_order, self.grid_mask, model.body_s,
+                        model.self_collision_s, active, model.nbr_ptr_s, model.nbr_idx_s,
+                        model.x_rest_s, model.inv_m_s, h, self.contact_margin, 4, SELF_EXCLUSION,
+                        self.cand_j,
+                        self.cand_n, self.cand_h, self.cand_count, self.overflow)
+        return int(self.overflow.sum())
+
+    def _raise_unstable(self, s_idx: int, frame: int, sub: int) -> None:
+        k, body, local = self.model.describe_particle(s_idx)
+        v = self.v[s_idx]
+        finite = bool(np.all(np.isfinite(self.x[s_idx])) and np.all(np.isfinite(v))
+                      and np.all(np.isfinite(self.q[s_idx])))
+        what = ("became NaN/Inf" if not finite else
+                f"reached |v| = {float(np.linalg.norm(v)):.4g} m/s > max_speed = {self.settings.max_speed:g}")
+        raise StabilityError(
+            f"stability guard: frame {frame}, substep {sub + 1}/{self.settings.substeps}: particle "
+            f"{local} of object {k} (body {body}) {what}; the simulation is unstable. Increase "
+            f"substeps (now {self.settings.substeps}), lower the stiffness or the initial velocities; "
+            f"frames before {frame} are valid",
+            frame=frame, body=body, particle=local,
+        )

@@ -1,0 +1,316 @@
+"""Plain numpy reference of one solver substep: slow, loop-per-particle, obviously right.
+
+It reads the model's solver-order arrays and repeats the method step by step with textbook
+formulas (numpy matrices, ``np.linalg.solve``, brute-force O(N²) contact search), so the numba
+kernels can be compared with it to round-off on small graphs. Only the rotation extraction is the
+same algorithm (Müller et al. 2016) — it is compared with an SVD polar decomposition separately.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from opd_core.quaternion import quat_conjugate_np, quat_multiply_np, quat_to_matrix_np
+from opd_core.solver.settings import compliance_ratio, damping_per_substep
+
+
+def quat_exp(omega, h):
+    w = np.linalg.norm(omega)
+    if w == 0.0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return np.concatenate([[np.cos(0.5 * w * h)], np.sin(0.5 * w * h) * omega / w])
+
+
+def extract_rotation(a, q, iterations):
+    """Müller et al. 2016, Algorithm 1 (A scaled by its Frobenius norm)."""
+    a = a / np.linalg.norm(a)
+    q = q.copy()
+    for _ in range(iterations):
+        r = quat_to_matrix_np(q)
+        omega = sum(np.cross(r[:, c], a[:, c]) for c in range(3))
+        omega /= abs(sum(r[:, c] @ a[:, c] for c in range(3))) + 1e-9
+        w = np.linalg.norm(omega)
+        if w < 1e-9:
+            break
+        dq = np.concatenate([[np.cos(0.5 * w)], np.sin(0.5 * w) * omega / w])
+        q = quat_multiply_np(dq, q)
+        q /= np.linalg.norm(q)
+    return q
+
+
+def shape_matrix(q, radii):
+    r = quat_to_matrix_np(q)
+    return r @ np.diag(radii**2) @ r.T
+
+
+def ellipsoid_moment(q, q_rest, radii, weight):
+    """(w/5) R(q) diag(a², b², c²) R(q̄)ᵀ."""
+    return weight / 5.0 * quat_to_matrix_np(q) @ np.diag(radii**2) @ quat_to_matrix_np(q_rest).T
+
+
+def support(m, n):
+    return float(np.sqrt(max(n @ m @ n, 0.0)))
+
+
+def contact_normal(ma, mb, d, iterations=4):
+    n = d / np.linalg.norm(d)
+    for _ in range(iterations):
+        k = ma / support(ma, n) + mb / support(mb, n)
+        n = np.linalg.solve(k, d)
+        n /= np.linalg.norm(n)
+    return n
+
+
+class NaiveSolver:
+    """Reference for :class:`opd_core.solver.Simulator` on the same model (solver order)."""
+
+    def __init__(self, model, settings):
+        self.model, self.s = model, settings
+        self.h = 1.0 / (settings.fps * settings.substeps)
+        self.beta = np.array([compliance_ratio(k, self.h) for k in model.stiffness_s])
+        self.damp = np.array([0.0 if r else damping_per_substep(d, self.h)
+                              for d, r in zip(model.body_damping, model.body_rigid)])
+        self.rest_threshold = 2.0 * np.linalg.norm(settings.gravity) * self.h**2
+
+    # ---------------------------------------------------------------- pieces
+    def members(self, k):
+        md = self.model
+        return [k] + list(md.nbr_idx_s[md.nbr_ptr_s[k]:md.nbr_ptr_s[k + 1]])
+
+    def rigid_fit(self, p, qp, dp, centre, quat):
+        """Weighted rigid fit: touching and pinned particles weigh 1e6 × the body's mass."""
+        from opd_core.solver.model import HEAVY
+
+        md = self.model
+        for b in range(md.body_count):
+            if not md.body_rigid[b]:
+                continue
+            idx = np.arange(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            heavy = md.pinned_s[idx] | np.any(dp[idx] != 0.0, axis=1)
+            w = np.where(heavy, HEAVY * md.body_mass[b], md.m_s[idx])
+            target = p[idx] + dp[idx]
+            rel = md.rest_rel_s[idx]
+            c = (w[:, None] * target).sum(0) / w.sum()
+            cb = (w[:, None] * rel).sum(0) / w.sum()
+            a = ((w[:, None, None] * (target - c)[:, :, None] * (rel - cb)[:, None, :])).sum(0)
+            # every particle of the body turns with it: Σ_j (m_j/5) R₀ R̄_j D_j² R̄_jᵀ
+            r0 = quat_to_matrix_np(quat[b])
+            a = a + sum(r0 @ ellipsoid_moment(md.q_rest_s[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i])
+                        for i in idx)
+            quat[b] = extract_rotation(a, quat[b], self.s.rotation_iterations)
+            centre[b] = c - quat_to_matrix_np(quat[b]) @ cb
+        for i in range(md.particle_count):
+            if md.rigid_s[i]:
+                b = md.body_s[i]
+                p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
+                qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
+
+    def body_pose(self, x, q):
+        md = self.model
+        centre = np.zeros((md.body_count, 3))
+        quat = np.tile([1.0, 0, 0, 0], (md.body_count, 1))
+        for b in range(md.body_count):
+            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            w = md.m_s[sl]
+            centre[b] = (w[:, None] * x[sl]).sum(0) / w.sum()
+            i0 = md.body_ptr_s[b]
+            quat[b] = quat_multiply_np(q[i0], quat_conjugate_np(md.q_rest_s[i0]))
+        return centre, quat
+
+    def pairs(self, x, v, shapes):
+        md, h = self.model, self.h
+        n = md.particle_count
+        margin = 0.1 * md.bound_s.mean()
+        out = [[] for _ in range(n)]
+        for i in range(n):
+            for j in range(n):
+                if i == j or (md.inv_m_s[i] == 0 and md.inv_m_s[j] == 0):
+                    continue
+                if md.body_s[i] == md.body_s[j]:
+                    if not (md.self_collision_s[i] and md.self_collision_s[j]):
+                        continue
+                    if np.linalg.norm(md.x_rest_s[j] - md.x_rest_s[i]) < 2.0 * (md.bound_s[i] + md.bound_s[j]):
+                        continue
+                    if j in self.members(i):
+                        continue
+                a, b = min(i, j), max(i, j)
+                d = x[b] - x[a]
+                rv = v[b] - v[a]
+                same = md.body_s[a] == md.body_s[b]
+                reach = md.bound_s[a] + md.bound_s[b] + margin + (0.0 if same else h * np.linalg.norm(rv))
+                if np.linalg.norm(d) > reach:
+                    continue
+                nrm = contact_normal(shapes[a], shapes[b], d)
+                hs = support(shapes[a], nrm) + support(shapes[b], nrm)
+                gap = nrm @ d - hs
+                approach = 0.0 if same else -(nrm @ rv) * h
+                if gap > max(approach, 0.0) + margin:
+                    continue
+                out[i].append((j, nrm if i == b else -nrm, hs))
+        return out
+
+    # ---------------------------------------------------------------- substep
+    def substep(self, x, v, q, omega, centre, quat):
+        md, s, h = self.model, self.s, self.h
+        n = md.particle_count
+        g = np.asarray(s.gravity)
+        p, qp = x.copy(), q.copy()
+        for i in range(n):
+            if md.inv_m_s[i] == 0.0:
+                continue
+            v[i] = v[i] + h * g
+            p[i] = x[i] + h * v[i]
+            w = np.linalg.norm(omega[i])
+            if w * h > s.max_rotation:
+                omega[i] = omega[i] * (s.max_rotation / (w * h))
+            qp[i] = quat_multiply_np(quat_exp(omega[i], h), q[i])
+            qp[i] /= np.linalg.norm(qp[i])
+        shapes = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
+        pairs = self.pairs(x, v, shapes) if md.uses_pairs else None
+        lam = np.zeros((n, 3))
+        for b in range(md.body_count):
+            i0 = md.body_ptr_s[b]
+            quat[b] = quat_multiply_np(qp[i0], quat_conjugate_np(md.q_rest_s[i0]))
+        for _ in range(s.iterations):
+            if md.uses_soft:
+                cs, rs, qs = {}, {}, {}
+                for k in range(n):
+                    if not md.soft_s[k]:
+                        continue
+                    mem = self.members(k)
+                    w = md.cluster_w_s[mem]
+                    c = (w[:, None] * p[mem]).sum(0) / w.sum()
+                    cbar = md.cluster_rest_centre_s[k]
+                    a = sum(w[t] * np.outer(p[j] - c, md.x_rest_s[j] - cbar) for t, j in enumerate(mem))
+                    a = a + sum(ellipsoid_moment(qp[j], md.q_rest_s[j], md.radii_s[j], md.cluster_w_s[j])
+                                for j in mem)
+                    q0 = quat_multiply_np(qp[k], quat_conjugate_np(md.q_rest_s[k]))
+                    qs[k] = extract_rotation(a, q0, s.rotation_iterations)
+                    cs[k], rs[k] = c, quat_to_matrix_np(qs[k])
+                for i in range(n):
+                    if not md.soft_s[i]:
+                        continue
+                    goals = [cs[k] + rs[k] @ (md.x_rest_s[i] - md.cluster_rest_centre_s[k])
+                             for k in self.members(i)]
+                    cons = p[i] - np.mean(goals, axis=0)
+                    qp[i] = quat_multiply_np(qs[i], md.q_rest_s[i])
+                    if md.inv_m_s[i] == 0.0:
+                        continue
+                    dl = (-cons - self.beta[i] * lam[i]) / (1.0 + self.beta[i])
+                    lam[i] += dl
+                    p[i] += dl
+            dp = np.zeros((n, 3))
+            if md.uses_ground:
+                gr = md.ground
+                nrm = np.asarray(gr.normal)
+                for i in range(n):
+                    if md.inv_m_s[i] == 0.0:
+                        continue
+                    d = nrm @ p[i] - gr.height - support(shapes[i], nrm)
+                    if d >= 0:
+                        continue
+                    pen = -d
+                    push = pen
+                    approach = nrm @ (x[i] - p[i])
+                    if approach > self.rest_threshold:
+                        push += max(0.5 * (md.bounce_s[i] + gr.bounce) * (2 * approach - pen), 0.0)
+                    corr = push * nrm
+                    if md.uses_friction:
+                        disp = p[i] + corr - x[i]
+                        tan = disp - (disp @ nrm) * nrm
+                        t = np.linalg.norm(tan)
+                        if t > 0:
+                            ms = 0.5 * (md.mu_s_s[i] + gr.static_friction)
+                            mk = 0.5 * (md.mu_k_s[i] + gr.dynamic_friction)
+                            corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
+                    if md.soft_s[i]:
+                        p[i] += corr
+                    else:
+                        dp[i] += corr
+            if md.uses_pairs:
+                add = np.zeros((n, 3))
+                for i in range(n):
+                    wi = md.contact_w_s[i]
+                    if wi == 0.0:
+                        continue
+                    own = np.zeros(3)
+                    for _sweep in range(2):
+                        for j, nrm, hs in pairs[i]:
+                            c0 = nrm @ (p[i] - p[j]) - hs
+                            if c0 >= 0:
+                                continue
+                            if md.body_s[i] == md.body_s[j]:
+                                un = nrm @ ((p[i] - x[i]) - (p[j] - x[j]))
+                                c0 = max(c0, -(max(-un, 0.0) + 0.05 * (-c0)))
+                            share = wi / (wi + md.contact_w_s[j])
+                            cval = c0 + nrm @ own - (1.0 - share) * c0
+                            if cval < 0:
+                                own = own - cval * nrm
+                    total, active = np.zeros(3), 0
+                    for j, nrm, hs in pairs[i]:
+                        cval = nrm @ (p[i] - p[j]) - hs
+                        if cval >= 0:
+                            continue
+                        pen = -cval
+                        share = wi / (wi + md.contact_w_s[j])
+                        u = (p[i] - x[i]) - (p[j] - x[j])
+                        un = u @ nrm
+                        corr = np.zeros(3)
+                        if -un > self.rest_threshold:
+                            corr = corr + max(0.5 * (md.bounce_s[i] + md.bounce_s[j]) * (-2 * un - pen), 0.0) * nrm
+                        if md.uses_friction and md.body_s[i] != md.body_s[j]:
+                            tan = u - un * nrm
+                            t = np.linalg.norm(tan)
+                            if t > 0:
+                                ms = 0.5 * (md.mu_s_s[i] + md.mu_s_s[j])
+                                mk = 0.5 * (md.mu_k_s[i] + md.mu_k_s[j])
+                                corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
+                        total += share * corr
+                        active += 1
+                    if active:
+                        add[i] = own + total / active
+                dp += add
+                for i in range(n):
+                    if md.soft_s[i]:
+                        p[i] += add[i]
+            if md.uses_rigid:
+                self.rigid_fit(p, qp, dp, centre, quat)
+        new_v = (p - x) / h
+        new_omega = np.zeros((n, 3))
+        for i in range(n):
+            dq = quat_multiply_np(qp[i], quat_conjugate_np(q[i]))
+            if dq[0] < 0:
+                dq = -dq
+            sv = np.linalg.norm(dq[1:])
+            new_omega[i] = 2 * dq[1:] / h if sv < 1e-12 else dq[1:] / sv * 2 * np.arctan2(sv, dq[0]) / h
+        x[:], v[:], omega[:] = p, new_v, new_omega
+        q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
+        if np.any(self.damp > 0):
+            for b in range(md.body_count):
+                k = self.damp[b]
+                if k == 0:
+                    continue
+                sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+                m = md.m_s[sl]
+                c = (m[:, None] * x[sl]).sum(0) / m.sum()
+                vc = (m[:, None] * v[sl]).sum(0) / m.sum()
+                r = x[sl] - c
+                ang = (m[:, None] * np.cross(r, v[sl])).sum(0)
+                for t, i in enumerate(range(sl.start, sl.stop)):  # the particles' own spin
+                    sm = shape_matrix(self._damp_q[i], md.radii_s[i])
+                    ang += 0.2 * m[t] * (np.trace(sm) * np.eye(3) - sm) @ omega[i]
+                second = sum(m[t] * np.outer(r[t], r[t]) + 0.2 * m[t] * shape_matrix(q_i, md.radii_s[sl][t])
+                             for t, q_i in enumerate(self._damp_q[sl]))
+                inertia = np.trace(second) * np.eye(3) - second
+                om = np.linalg.solve(inertia, ang)
+                for t, i in enumerate(range(sl.start, sl.stop)):
+                    if md.inv_m_s[i] == 0:
+                        continue
+                    v[i] += k * (vc + np.cross(om, r[t]) - v[i])
+
+    def step(self, x, v, q, omega):
+        """One frame on solver-order copies (modified in place)."""
+        centre, quat = self.body_pose(x, q)
+        for _ in range(self.s.substeps):
+            self._damp_q = q.copy()
+            self.substep(x, v, q, omega, centre, quat)

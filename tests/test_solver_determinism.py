@@ -1,0 +1,75 @@
+"""Bit-identical results for NUMBA_NUM_THREADS = 1 and 2, and stages that are never compiled."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENE = r"""
+import hashlib, json, sys
+sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
+import numpy as np
+import solver_graphs as G
+from opd_core.solver import *
+soft = G.jittered(G.box(8, 8, 4, 0.05, (0, 0, 0.05)), seed=1)   # 256 + 64 = 320 particles
+rigid = G.box(4, 4, 4, 0.05, (0.1, 0.1, 0.45))
+s = SolverSettings(substeps=4)
+model = Model.build([soft, rigid], [Material(stiffness=0.2), Material(stiffness=1.0)], s,
+                    ground=Ground())
+state = State.rest(model, velocity=[[0, 0, 0], [0, 0, -2.0]])
+sim = Simulator(model, s)
+import opd_core.solver.simulator as S
+S.SERIAL_BELOW = 0  # really use every thread, even on this small scene
+for f in range(6):
+    sim.step(state, f)
+h = hashlib.sha256()
+for a in (state.x, state.v, state.q, state.omega):
+    h.update(np.ascontiguousarray(a).tobytes())
+import numba
+print(json.dumps({{"hash": h.hexdigest(), "threads": numba.get_num_threads()}}))
+"""
+
+
+def _run(code, threads):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_bit_identical_for_one_and_two_threads():
+    code = SCENE.format(root=str(ROOT), tests=str(ROOT / "tests"))
+    one, two = _run(code, 1), _run(code, 2)
+    assert one["threads"] == 1 and two["threads"] == 2
+    assert one["hash"] == two["hash"]
+
+
+UNUSED = r"""
+import json, sys
+sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
+import solver_graphs as G
+from opd_core.solver import *
+from opd_core.solver import contacts, integrate, shape_matching
+model = Model.build([G.box(2, 2, 2, 0.1)], Material(stiffness=1.0, damping=0.5))
+sim = Simulator(model)
+state = State.rest(model)
+sim.step(state, 0)
+kernels = {{"ground_contacts": contacts.ground_contacts, "find_contacts": contacts.find_contacts,
+           "pair_contacts": contacts.pair_contacts, "ground_friction": contacts.ground_friction,
+           "gather_goals": shape_matching.gather_goals, "damping_apply": integrate.damping_apply,
+           "rigid_apply": shape_matching.rigid_apply}}
+print(json.dumps({{k: len(f.signatures) for k, f in kernels.items()}}))
+"""
+
+
+def test_stages_a_scene_does_not_use_are_not_compiled():
+    # a rigid body in free fall: no ground, no contacts, no soft clusters, no damping
+    out = _run(UNUSED.format(root=str(ROOT), tests=str(ROOT / "tests")), 2)
+    assert out.pop("rigid_apply") == 1
+    assert all(v == 0 for v in out.values()), out

@@ -1,0 +1,338 @@
+"""Invariants and closed-form checks of the solver (small graphs, shared compiled kernels)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solver_graphs as G
+from opd_core.errors import InputError, StabilityError
+from opd_core.graph import ParticleGraph
+from opd_core.quaternion import quat_conjugate_np, quat_multiply_np, quat_to_matrix_np
+from opd_core.solver import Ground, Material, Model, Pin, SolverSettings, State, Simulator
+
+RIGID = Material(stiffness=1.0)
+
+
+def moved(graph, offset=(0.0, 0.0, 0.0), rotation=None):
+    x = graph.x
+    q = graph.q
+    if rotation is not None:
+        c = x.mean(0)
+        x = (x - c) @ quat_to_matrix_np(rotation).T + c
+        q = quat_multiply_np(np.broadcast_to(rotation, q.shape), q)
+    return ParticleGraph(x + np.asarray(offset), q, graph.radii, graph.m, graph.nbr_ptr,
+                         graph.nbr_idx, graph.body, graph.meta)
+
+
+def run(model, state, frames, settings=None):
+    sim = Simulator(model, settings or model.settings)
+    stats = [sim.step(state, f) for f in range(frames)]
+    return stats
+
+
+def mass_of(model):
+    return model.to_input_order(model.m_s)
+
+
+# ---------------------------------------------------------------- settings
+def test_settings_validate_with_clear_messages():
+    with pytest.raises(InputError, match="stiffness"):
+        Material(stiffness=1.5)
+    with pytest.raises(InputError, match="substeps"):
+        SolverSettings(substeps=0)
+    with pytest.raises(InputError, match="normal"):
+        Ground(normal=(0.0, 0.0, 0.0))
+    g = Ground(normal=(0.0, 0.0, 2.0))
+    assert g.normal == (0.0, 0.0, 1.0)
+
+
+# ---------------------------------------------------------------- kinematics
+@pytest.mark.parametrize("stiffness", [1.0, 0.3])
+def test_free_fall_matches_closed_form(stiffness):
+    graph = G.jittered(G.box(2, 2, 2, 0.1), seed=3)
+    s = SolverSettings(fps=24.0, substeps=8)
+    model = Model.build([graph], Material(stiffness=stiffness, damping=0.2), s)
+    v0 = np.array([[0.5, -0.2, 3.0]])
+    state = State.rest(model, velocity=v0)
+    x0 = state.x.copy()
+    frames = 12
+    run(model, state, frames, s)
+    t = frames / s.fps
+    h = s.substep_time
+    g = np.asarray(s.gravity)
+    exact = x0 + v0 * t + 0.5 * g * t * t
+    # symplectic Euler: x_n = x0 + v0 t + g h² n(n+1)/2 = exact + ½ g h t
+    assert np.abs(state.x - (exact + 0.5 * g * h * t)).max() < 1e-9
+    assert np.abs(state.x - exact).max() <= 0.5 * np.linalg.norm(g) * h * t + 1e-9
+    assert np.abs(state.v - (v0 + g * t)).max() < 1e-9
+
+
+@pytest.mark.parametrize("stiffness", [1.0, 0.2])
+def test_momentum_conserved_without_gravity_and_ground(stiffness):
+    graph = G.jittered(G.box(3, 3, 2, 0.1), seed=4)
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=4, iterations=2)
+    model = Model.build([graph], Material(stiffness=stiffness, damping=0.3, self_collision=False), s)
+    rng = np.random.default_rng(0)
+    state = State.rest(model, velocity=[[0.3, 0.1, -0.2]], angular_velocity=[[1.0, -2.0, 0.5]])
+    state.v += rng.normal(size=state.v.shape) * 0.2  # internal (non-rigid) motion too
+    m = mass_of(model)[:, None]
+    p0 = (m * state.v).sum(0)
+    run(model, state, 10, s)
+    p1 = (m * state.v).sum(0)
+    assert np.abs(p1 - p0).max() < 1e-10 * max(1.0, np.abs(p0).max())
+
+
+def test_rigid_body_keeps_its_shape_under_any_rotation_and_translation():
+    graph = G.jittered(G.box(3, 2, 2, 0.1), seed=5)
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=6)
+    model = Model.build([graph], RIGID, s)
+    state = State.rest(model, velocity=[[1.0, -0.5, 0.25]], angular_velocity=[[3.0, 7.0, -5.0]])
+    rest = state.x.copy()
+    run(model, state, 20, s)
+    d0 = np.linalg.norm(rest[:, None] - rest[None], axis=-1)
+    d1 = np.linalg.norm(state.x[:, None] - state.x[None], axis=-1)
+    assert np.abs(d1 - d0).max() < 1e-10
+    # every particle turned by the same rotation
+    rel = quat_multiply_np(state.q, quat_conjugate_np(graph.q))
+    rel *= np.sign(rel[:, :1])
+    assert np.abs(rel - rel[0]).max() < 1e-9
+    assert abs(np.linalg.norm(rel[0, 1:])) > 0.1  # it did rotate
+
+
+def test_soft_body_at_a_rotated_translated_rest_pose_does_not_move():
+    graph = G.jittered(G.box(3, 3, 2, 0.1), seed=6)
+    turn = G.random_rotations(1, 9)[0]
+    placed = moved(graph, (3.0, -2.0, 5.0), turn)
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=4, iterations=3)
+    # the model's rest shape is the original graph; the state starts rigidly moved
+    model = Model.build([graph], Material(stiffness=0.1, self_collision=False), s)
+    state = State.rest(model)
+    state.x[:] = placed.x
+    state.q[:] = placed.q
+    run(model, state, 5, s)
+    assert np.abs(state.x - placed.x).max() < 1e-10
+    dq = np.abs(np.abs(np.einsum("ij,ij->i", state.q, placed.q)) - 1.0).max()
+    assert dq < 1e-10
+
+
+@pytest.mark.parametrize("stiffness", [1.0, 0.5])
+def test_body_at_rest_on_the_ground_stays_at_rest(stiffness):
+    graph = moved(G.box(3, 3, 2, 0.1), (0.0, 0.0, 0.05))  # bottom spheres touch z = 0
+    s = SolverSettings()
+    model = Model.build([graph], Material(stiffness=stiffness), s, ground=Ground())
+    state = State.rest(model)
+    x0 = state.x.copy()
+    sim = Simulator(model, s)
+    for f in range(24):
+        sim.step(state, f)
+    settled = state.x.copy()
+    for f in range(24, 48):
+        stats = sim.step(state, f)
+    # a rigid body does not move at all; a soft one sags under its weight and then stays
+    sag = 2e-3 * 0.1 if stiffness == 1.0 else 1e-3
+    assert np.abs(settled - x0).max() < sag
+    assert np.abs(state.x - settled).max() < 1e-5
+    assert np.abs(state.x[:, :2] - x0[:, :2]).max() < 1e-5  # no creeping sideways
+    assert stats.max_speed < 1e-3
+
+
+def test_results_are_bit_identical_between_runs():
+    graph = G.jittered(G.box(3, 3, 3, 0.1, (0, 0, 0.3)), seed=7)
+    other = moved(G.box(2, 2, 2, 0.1), (0.05, 0.05, 0.75))
+    s = SolverSettings(substeps=4)
+    model = Model.build([graph, other], [Material(stiffness=0.2), RIGID], s, ground=Ground())
+    out = []
+    for _ in range(2):
+        state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.0, 0.0, -3.0]])
+        run(model, state, 8, s)
+        out.append(state)
+    for name in ("x", "v", "q", "omega"):
+        assert np.array_equal(getattr(out[0], name), getattr(out[1], name))
+
+
+# ---------------------------------------------------------------- contacts
+@pytest.mark.parametrize("mu,sticks", [(0.6, True), (0.15, False)])
+def test_box_on_a_tilted_ground_sticks_above_tan_angle_and_slides_below(mu, sticks):
+    angle = np.radians(20.0)  # tan = 0.364
+    normal = np.array([np.sin(angle), 0.0, np.cos(angle)])
+    ground = Ground(normal=tuple(normal), static_friction=mu, dynamic_friction=0.8 * mu)
+    box = G.box(3, 3, 2, 0.1)
+    # rotate the box onto the slope, resting on it
+    axis_q = np.array([np.cos(angle / 2), 0.0, np.sin(angle / 2), 0.0])
+    rest = moved(box, rotation=axis_q)
+    lift = 0.05 - float((rest.x @ normal).min())
+    rest = moved(rest, lift * normal)
+    mat = Material(stiffness=1.0, static_friction=mu, dynamic_friction=0.8 * mu)
+    s = SolverSettings()
+    model = Model.build([rest], mat, s, ground=ground)
+    state = State.rest(model)
+    x0 = state.x.mean(0)
+    run(model, state, 24, s)
+    slide = float(np.linalg.norm(state.x.mean(0) - x0))
+    if sticks:
+        assert slide < 2e-3
+    else:
+        # a = g (sin − μ_k cos) for one second: about 2.2 m/s², 1.1 m
+        assert slide > 0.3
+    assert float((state.x @ normal).min()) > 0.04  # stays on top of the plane
+
+
+def test_no_tunnelling_through_the_ground_at_20_m_per_s():
+    plate = G.box(4, 4, 1, 0.04, (0.0, 0.0, 0.5))  # 4 cm thin plate
+    s = SolverSettings()
+    model = Model.build([plate], RIGID, s, ground=Ground())
+    state = State.rest(model, velocity=[[0.0, 0.0, -20.0]])
+    stats = run(model, state, 6, s)
+    assert state.x[:, 2].min() > 0.0
+    assert all(st.max_penetration < 0.02 for st in stats)
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_no_tunnelling_between_bodies_at_20_m_per_s(soft):
+    wall = G.box(1, 5, 5, 0.04, (0.0, -0.08, -0.08))  # a 4 cm thin wall in the x = 0 plane
+    bullet = G.box(2, 2, 2, 0.04, (-0.3, -0.02, -0.02))
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0))
+    mats = [RIGID, Material(stiffness=0.5 if soft else 1.0, self_collision=False)]
+    model = Model.build([wall, bullet], mats, s, pins={0: np.arange(wall.particle_count)})
+    state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
+    run(model, state, 4, s)
+    xb = state.x[model.object_slice(1)]
+    assert xb[:, 0].max() < 0.0, "the bullet passed through the wall"
+    assert np.abs(state.x[model.object_slice(0)] - wall.x).max() < 1e-12  # pinned wall
+
+
+def test_flat_ellipsoids_meeting_off_axis_collide():
+    # two flat discs (1 cm thick, 10 cm radius) side by side, b 1 cm above a's top and 15 cm
+    # to the side: the centre line is nearly horizontal, where the discs' radius is 10 cm, so
+    # the centre-line radius test would see a 5 cm overlap at once and push them apart
+    # sideways; the Minkowski-sum normal sees the 1 cm vertical gap, then the contact
+    radii = np.array([[0.1, 0.1, 0.01]])
+    a = G.graph_from_points([[0.0, 0.0, 0.0]], 0.1, radii=radii)
+    b = G.graph_from_points([[0.15, 0.0, 0.03]], 0.1, radii=radii)
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0))
+    model = Model.build([a, b], RIGID, s)
+    state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.0, 0.0, -0.5]])
+    sim = Simulator(model, s)
+    sim.step(state, 0)  # 2 cm of travel: the gap closes within this frame
+    sim.step(state, 1)
+    # two equal spheroids touch where their offset meets the spheroid of doubled radii:
+    # dz = 0.02 √(1 − (0.15 / 0.2)²)
+    dz = state.x[1, 2] - state.x[0, 2]
+    assert abs(dz - 0.02 * np.sqrt(1 - 0.75**2)) < 2e-4
+    assert abs(state.x[1, 0] - state.x[0, 0] - 0.15) < 1e-3  # not pushed sideways
+    # equal masses, inelastic: both move down at half the speed
+    assert np.allclose(state.v[:, 2], -0.25, atol=0.02)
+
+
+def test_bounce_controls_rebound_without_nan_at_rest():
+    heights = {}
+    for bounce in (0.0, 0.8):
+        ball = moved(G.ball(0.1, 0.05), (0.0, 0.0, 0.5))
+        mat = Material(stiffness=1.0, bounce=bounce)
+        s = SolverSettings()
+        model = Model.build([ball], mat, s, ground=Ground(bounce=bounce))
+        state = State.rest(model)
+        sim = Simulator(model, s)
+        top = []
+        for f in range(30):
+            sim.step(state, f)
+            top.append(state.x[:, 2].mean())
+        heights[bounce] = max(top[12:])  # after the impact (about frame 7)
+        assert np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))
+    assert heights[0.0] < 0.16 and heights[0.8] > 0.25
+
+
+# ---------------------------------------------------------------- damping, pins
+def test_damping_keeps_rigid_rotation_of_a_soft_body():
+    graph = G.box(3, 3, 3, 0.1)
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0))
+    model = Model.build([graph], Material(stiffness=0.5, damping=0.5, self_collision=False), s)
+    state = State.rest(model, angular_velocity=[[0.0, 0.0, 2.0]])
+    rng = np.random.default_rng(2)
+    state.v += rng.normal(size=state.v.shape) * 0.1  # wobble to damp
+    m = mass_of(model)
+    c = (m[:, None] * state.x).sum(0) / m.sum()
+    L0 = (m[:, None] * np.cross(state.x - c, state.v)).sum(0)
+    run(model, state, 12, s)
+    c = (m[:, None] * state.x).sum(0) / m.sum()
+    L1 = (m[:, None] * np.cross(state.x - c, state.v)).sum(0)
+    assert abs(L1[2] / L0[2] - 1.0) < 0.05  # spin survives
+    # non-rigid motion is gone: velocities are a rigid field v_cm + ω × r
+    def non_rigid(state):
+        c = (m[:, None] * state.x).sum(0) / m.sum()
+        r = state.x - c
+        vc = (m[:, None] * state.v).sum(0) / m.sum()
+        ang = (m[:, None] * np.cross(r, state.v - vc)).sum(0)
+        inertia = (m[:, None, None] * ((r * r).sum(1)[:, None, None] * np.eye(3)
+                                       - r[:, :, None] * r[:, None, :])).sum(0)
+        w = np.linalg.solve(inertia, ang)
+        return np.abs(state.v - vc - np.cross(w, r)).max()
+
+    assert non_rigid(state) < 0.01
+
+
+def test_pinned_particles_follow_their_target():
+    beam = G.cantilever(6, 2, 0.1)
+    end = np.flatnonzero(beam.x[:, 0] < 1e-9)
+    target = lambda t: beam.x[end] + [0.0, 0.0, 0.2 * t]  # noqa: E731
+    s = SolverSettings()
+    model = Model.build([beam], Material(stiffness=0.9, self_collision=False), s,
+                        pins={0: Pin(end, target)})
+    state = State.rest(model)
+    run(model, state, 12, s)
+    assert np.abs(state.x[end] - target(0.5)).max() < 1e-12
+
+
+# ---------------------------------------------------------------- guard
+def test_guard_stops_on_nan_with_frame_body_and_particle():
+    # three separate bodies (no edges): the NaN stays in particle 1 of body 1 of object 0
+    graph = G.graph_from_points([[0, 0, 0], [1, 0, 0], [2, 0, 0]], 0.1, body=[0, 1, 2])
+    s = SolverSettings()
+    model = Model.build([graph], Material(stiffness=0.5), s)
+    state = State.rest(model)
+    state.v[1] = np.nan
+    before = state.copy()
+    with pytest.raises(StabilityError, match="substeps") as err:
+        Simulator(model, s).step(state, 17)
+    assert err.value.frame == 17 and err.value.body == 1 and err.value.particle == 1
+    assert "frame 17" in str(err.value) and "particle 1 of object 0" in str(err.value)
+    assert np.array_equal(state.x, before.x)  # the state passed in is left as it was
+
+
+def test_guard_stops_on_runaway_speed():
+    graph = G.box(2, 2, 2, 0.1)
+    s = SolverSettings(max_speed=50.0)
+    model = Model.build([graph], RIGID, s)
+    state = State.rest(model, velocity=[[100.0, 0.0, 0.0]])
+    with pytest.raises(StabilityError, match="max_speed"):
+        Simulator(model, s).step(state, 2)
+
+
+def test_angular_velocity_per_substep_is_clamped():
+    graph = G.graph_from_points([[0.0, 0.0, 0.0]], 0.1, radii=[[0.1, 0.05, 0.02]])
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=2, max_rotation=0.5)
+    model = Model.build([graph], RIGID, s)
+    state = State.rest(model, angular_velocity=[[0.0, 0.0, 1.0e4]])
+    run(model, state, 1, s)
+    assert np.linalg.norm(state.omega[0]) <= 0.5 / s.substep_time * (1 + 1e-4)
+    assert np.all(np.isfinite(state.q))
+
+
+# ---------------------------------------------------------------- state files
+def test_state_checkpoint_resumes_bit_identically(tmp_path):
+    graph = G.jittered(G.box(3, 2, 2, 0.1, (0, 0, 0.2)), seed=8)
+    s = SolverSettings(substeps=3)
+    model = Model.build([graph], Material(stiffness=0.3), s, ground=Ground())
+    a = State.rest(model)
+    sim = Simulator(model, s)
+    for f in range(3):
+        sim.step(a, f)
+    a.save(tmp_path / "ck.npz")
+    b = State.load(tmp_path / "ck.npz")
+    for f in range(3, 6):
+        sim.step(a, f)
+    sim2 = Simulator(model, s)
+    for f in range(3, 6):
+        sim2.step(b, f)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.q, b.q)
