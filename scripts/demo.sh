@@ -1,8 +1,13 @@
 #!/usr/bin/env bash
-# Set up OPD and run the main job on the bundled default mesh (the Stanford bunny).
+# The main job on a fresh machine: set everything up, bake the bundled bunny-drop scene with the
+# core, build the Blender extension, install it into the bpy module, bake a demo scene there and
+# save out/demo/demo.blend plus a PNG strip of baked frames (out/demo/demo_strip.png).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+bash scripts/setup.sh --blender
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.cache/numba}"
 mkdir -p out
-python3 -m opd_core generate tests/data/bunny.ply -o out/bunny_graph.npz --preview out/bunny_graph.ply
+python3 -m opd_core bake examples/bunny_drop.toml -o out/bunny_drop
+python3 build.py --out dist --legacy-python
+python3 scripts/demo_blender.py dist/opd-*-linux_x64.zip out/demo
+echo "demo: out/bunny_drop/ (PC2 + bake.json), out/demo/demo.blend, out/demo/demo_strip.png"

@@ -1,7 +1,7 @@
 """The README's demo inside the ``bpy`` module: install the built extension, drop a mesh on a ground,
 bake, save ``demo.blend`` and a PNG strip of a few baked frames.
 
-    python tests/blender_scripts/demo_scene.py dist/opd-<version>-<platform>.zip OUT_DIR \
+    python scripts/demo_blender.py dist/opd-<version>-<platform>.zip OUT_DIR \
         [--mesh tests/data/bunny.ply] [--frames 48]
 
 Uses an isolated Blender user folder under OUT_DIR (so the user's own Blender is untouched) and
@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> int:

@@ -1,0 +1,8 @@
+"""The error-against-run-time report (``python -m opd_core report``).
+
+See :mod:`opd_core.report.run` for what it measures and :mod:`opd_core.report.grid` for the sweep.
+"""
+
+from .run import ReportResult, ReportSettings, format_table, run_report
+
+__all__ = ["ReportSettings", "ReportResult", "run_report", "format_table"]
