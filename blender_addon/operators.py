@@ -75,6 +75,15 @@ def _targets(context: Any, use_all: bool, names: str, roles: tuple[str, ...] = (
     return objs
 
 
+def _targets_or_report(op: Any, context: Any) -> list[Any] | None:
+    """The operator's target objects, or None after reporting why there are none."""
+    try:
+        return _targets(context, op.all, op.objects)
+    except LookupError as exc:
+        op.report({"ERROR"}, str(exc))
+        return None
+
+
 def _colliders(context: Any) -> list[Any]:
     return [o for o in context.scene.objects if o.opd.role == "COLLIDER"]
 
@@ -263,10 +272,8 @@ class OPD_OT_generate(bpy.types.Operator):
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
     def execute(self, context: Any) -> Result:
-        try:
-            objs = _targets(context, self.all, self.objects)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
+        objs = _targets_or_report(self, context)
+        if objs is None:
             return {"CANCELLED"}
         try:
             env.core()
@@ -315,10 +322,8 @@ class OPD_OT_bake(bpy.types.Operator):
     _timer: Any = None
 
     def _prepare(self, context: Any) -> BakeJob | None:
-        try:
-            objs = _targets(context, self.all, self.objects)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
+        objs = _targets_or_report(self, context)
+        if objs is None:
             return None
         try:
             return BakeJob(context, objs)
@@ -451,10 +456,8 @@ class OPD_OT_free_bake(bpy.types.Operator):
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
     def execute(self, context: Any) -> Result:
-        try:
-            objs = _targets(context, self.all, self.objects)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
+        objs = _targets_or_report(self, context)
+        if objs is None:
             return {"CANCELLED"}
         try:
             env.ensure_dependencies()
@@ -482,10 +485,8 @@ class OPD_OT_info(bpy.types.Operator):
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
     def execute(self, context: Any) -> Result:
-        try:
-            objs = _targets(context, self.all, self.objects)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
+        objs = _targets_or_report(self, context)
+        if objs is None:
             return {"CANCELLED"}
         for obj in objs:
             o = obj.opd
@@ -517,10 +518,8 @@ class OPD_OT_report(bpy.types.Operator):
     def execute(self, context: Any) -> Result:
         import json
 
-        try:
-            objs = _targets(context, self.all, self.objects)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
+        objs = _targets_or_report(self, context)
+        if objs is None:
             return {"CANCELLED"}
         s = context.scene.opd
         try:
