@@ -67,9 +67,10 @@ class NaiveSolver:
     def __init__(self, model, settings):
         self.model, self.s = model, settings
         self.h = 1.0 / (settings.fps * settings.substeps)
-        self.beta = np.array([compliance_ratio(k, self.h) for k in model.stiffness_s])
-        self.damp = np.array([0.0 if r else damping_per_substep(d, self.h)
-                              for d, r in zip(model.body_damping, model.body_rigid)])
+        self.beta = np.array([compliance_ratio(k, self.h, t) for k, t in
+                                zip(model.stiffness_s, model.body_reference_step[model.body_s])])
+        self.damp = np.array([0.0 if r else damping_per_substep(d, self.h, t) for d, r, t in
+                              zip(model.body_damping, model.body_rigid, model.body_reference_step)])
         self.rest_threshold = 2.0 * np.linalg.norm(settings.gravity) * self.h**2
 
     # ---------------------------------------------------------------- pieces
@@ -77,18 +78,21 @@ class NaiveSolver:
         md = self.model
         return [k] + list(md.nbr_idx_s[md.nbr_ptr_s[k]:md.nbr_ptr_s[k + 1]])
 
-    def rigid_fit(self, p, qp, dp, centre, quat):
-        """Weighted rigid fit: touching and pinned particles weigh 1e6 × the body's mass."""
+    def body_fit(self, p, dp, centre, quat, rigid):
+        """Weighted rigid fit of the rigid (or the soft) bodies: pinned particles, and for rigid
+        bodies touching ones, weigh 1e6 × the body's mass."""
         from opd_core.solver.model import HEAVY
+        from opd_core.solver.simulator import SOFT_PIN_WEIGHT
 
         md = self.model
         for b in range(md.body_count):
-            if not md.body_rigid[b]:
+            if md.body_rigid[b] != rigid:
                 continue
             idx = np.arange(md.body_ptr_s[b], md.body_ptr_s[b + 1])
-            heavy = md.pinned_s[idx] | np.any(dp[idx] != 0.0, axis=1)
-            w = np.where(heavy, HEAVY * md.body_mass[b], md.m_s[idx])
-            target = p[idx] + dp[idx]
+            heavy = md.pinned_s[idx] | (np.any(dp[idx] != 0.0, axis=1) if rigid else False)
+            w = np.where(heavy, (HEAVY if rigid else SOFT_PIN_WEIGHT) * md.body_mass[b], md.m_s[idx])
+            t0 = centre[b].copy()  # relative to the last pose, as the numba sums (round-off)
+            target = (p[idx] - t0) + dp[idx]
             rel = md.rest_rel_s[idx]
             c = (w[:, None] * target).sum(0) / w.sum()
             cb = (w[:, None] * rel).sum(0) / w.sum()
@@ -97,8 +101,15 @@ class NaiveSolver:
             r0 = quat_to_matrix_np(quat[b])
             a = a + sum(r0 @ ellipsoid_moment(md.q_rest_s[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i])
                         for i in idx)
-            quat[b] = extract_rotation(a, quat[b], self.s.rotation_iterations)
-            centre[b] = c - quat_to_matrix_np(quat[b]) @ cb
+            from opd_core.solver.simulator import BODY_ROTATION_ITERATIONS
+
+            sweeps = self.s.rotation_iterations * (1 if rigid else BODY_ROTATION_ITERATIONS)
+            quat[b] = extract_rotation(a, quat[b], sweeps)
+            centre[b] = t0 + (c - quat_to_matrix_np(quat[b]) @ cb)
+
+    def rigid_fit(self, p, qp, dp, centre, quat):
+        md = self.model
+        self.body_fit(p, dp, centre, quat, True)
         for i in range(md.particle_count):
             if md.rigid_s[i]:
                 b = md.body_s[i]
@@ -155,6 +166,22 @@ class NaiveSolver:
         n = md.particle_count
         g = np.asarray(s.gravity)
         p, qp = x.copy(), q.copy()
+        spin = {}
+        for b in range(md.body_count):
+            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            if md.body_rigid[b]:
+                spin[b] = (centre[b].copy(), omega[sl.start].copy())
+                continue
+            m = md.m_s[sl]
+            c = (m[:, None] * x[sl]).sum(0) / m.sum()
+            r = x[sl] - c
+            ang = (m[:, None] * np.cross(r, v[sl])).sum(0)
+            second = np.zeros((3, 3))
+            for t, i in enumerate(range(sl.start, sl.stop)):
+                sm = shape_matrix(q[i], md.radii_s[i])
+                ang += 0.2 * m[t] * (np.trace(sm) * np.eye(3) - sm) @ omega[i]
+                second += m[t] * np.outer(r[t], r[t]) + 0.2 * m[t] * sm
+            spin[b] = (c, np.linalg.solve(np.trace(second) * np.eye(3) - second, ang))
         for i in range(n):
             if md.inv_m_s[i] == 0.0:
                 continue
@@ -163,6 +190,14 @@ class NaiveSolver:
             w = np.linalg.norm(omega[i])
             if w * h > s.max_rotation:
                 omega[i] = omega[i] * (s.max_rotation / (w * h))
+            b = md.body_s[i]
+            if not md.body_pinned[b]:  # centripetal term of the exact rotation of the body
+                sc, sw = spin[b]
+                wl = min(np.linalg.norm(sw), s.max_rotation / h)
+                if wl > 0:
+                    nrm = sw / np.linalg.norm(sw)
+                    r = x[i] - sc
+                    p[i] += 2.0 * (np.cos(wl * h) - 1.0) * (r - (nrm @ r) * nrm)
             qp[i] = quat_multiply_np(quat_exp(omega[i], h), q[i])
             qp[i] /= np.linalg.norm(qp[i])
         shapes = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
@@ -187,12 +222,18 @@ class NaiveSolver:
                     q0 = quat_multiply_np(qp[k], quat_conjugate_np(md.q_rest_s[k]))
                     qs[k] = extract_rotation(a, q0, s.rotation_iterations)
                     cs[k], rs[k] = c, quat_to_matrix_np(qs[k])
+                # the whole-body cluster of each soft body, from the same p
+                self.body_fit(p, np.zeros((n, 3)), centre, quat, False)
                 for i in range(n):
                     if not md.soft_s[i]:
                         continue
                     goals = [cs[k] + rs[k] @ (md.x_rest_s[i] - md.cluster_rest_centre_s[k])
                              for k in self.members(i)]
-                    cons = p[i] - np.mean(goals, axis=0)
+                    b = md.body_s[i]
+                    body_goal = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
+                    from opd_core.solver.simulator import BODY_GOAL_WEIGHT as wb
+
+                    cons = p[i] - ((1.0 - wb) * np.mean(goals, axis=0) + wb * body_goal)
                     qp[i] = quat_multiply_np(qs[i], md.q_rest_s[i])
                     if md.inv_m_s[i] == 0.0:
                         continue
@@ -200,6 +241,7 @@ class NaiveSolver:
                     lam[i] += dl
                     p[i] += dl
             dp = np.zeros((n, 3))
+            depth = np.zeros(n)
             if md.uses_ground:
                 gr = md.ground
                 nrm = np.asarray(gr.normal)
@@ -210,11 +252,8 @@ class NaiveSolver:
                     if d >= 0:
                         continue
                     pen = -d
-                    push = pen
-                    approach = nrm @ (x[i] - p[i])
-                    if approach > self.rest_threshold:
-                        push += max(0.5 * (md.bounce_s[i] + gr.bounce) * (2 * approach - pen), 0.0)
-                    corr = push * nrm
+                    depth[i] = pen
+                    corr = pen * nrm
                     if md.uses_friction:
                         disp = p[i] + corr - x[i]
                         tan = disp - (disp @ nrm) * nrm
@@ -283,8 +322,11 @@ class NaiveSolver:
                 dq = -dq
             sv = np.linalg.norm(dq[1:])
             new_omega[i] = 2 * dq[1:] / h if sv < 1e-12 else dq[1:] / sv * 2 * np.arctan2(sv, dq[0]) / h
+        v_pre = v.copy()
         x[:], v[:], omega[:] = p, new_v, new_omega
         q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
+        if md.uses_ground:
+            self.restitution(x, v, v_pre, omega, depth)
         if np.any(self.damp > 0):
             for b in range(md.body_count):
                 k = self.damp[b]
@@ -307,6 +349,41 @@ class NaiveSolver:
                     if md.inv_m_s[i] == 0:
                         continue
                     v[i] += k * (vc + np.cross(om, r[t]) - v[i])
+
+    def restitution(self, x, v, v_pre, omega, depth):
+        """Velocity-level ground restitution; rigid bodies refit their velocity to it."""
+        from opd_core.solver.simulator import VELOCITY_FIT_WEIGHT
+
+        md = self.model
+        nrm = np.asarray(md.ground.normal)
+        rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
+        flag = np.zeros(md.particle_count, dtype=bool)
+        for i in range(md.particle_count):
+            if depth[i] == 0.0:
+                continue
+            vpre = nrm @ v_pre[i]
+            if not vpre < 0.0:
+                continue
+            e = 0.0 if -vpre <= rest_speed else 0.5 * (md.bounce_s[i] + md.ground.bounce)
+            v[i] += (-e * vpre - nrm @ v[i]) * nrm
+            flag[i] = True
+        for b in range(md.body_count):
+            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            if not md.body_rigid[b] or not flag[sl].any():
+                continue
+            w = np.where(flag[sl], VELOCITY_FIT_WEIGHT * md.body_mass[b], md.m_s[sl])
+            c = (w[:, None] * x[sl]).sum(0) / w.sum()
+            vc = (w[:, None] * v[sl]).sum(0) / w.sum()
+            r = x[sl] - c
+            ang = (w[:, None] * np.cross(r, v[sl])).sum(0)
+            second = np.zeros((3, 3))
+            for t, i in enumerate(range(sl.start, sl.stop)):
+                sm = shape_matrix(self._damp_q[i], md.radii_s[i])
+                ang += 0.2 * w[t] * (np.trace(sm) * np.eye(3) - sm) @ omega[i]
+                second += w[t] * np.outer(r[t], r[t]) + 0.2 * w[t] * sm
+            om = np.linalg.solve(np.trace(second) * np.eye(3) - second, ang)
+            v[sl] = vc + np.cross(om, r)
+            omega[sl] = om
 
     def step(self, x, v, q, omega):
         """One frame on solver-order copies (modified in place)."""

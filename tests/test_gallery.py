@@ -285,3 +285,32 @@ def test_gallery_command_renders_a_picture(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "opd_core", "gallery", "-o", str(out), "--only", "nope"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "nope" in bad.stderr
+
+
+def test_free_spin_is_kept(damping_runs):
+    """A freely flying body keeps its spin (angular momentum is conserved in free flight; gravity
+    exerts no torque about the centre of mass): within 3 % over 0.65 s, with or without damping."""
+    m = gallery.measure_damping(damping_runs)
+    for run in damping_runs:
+        assert m[run.label]["spinner_angular_momentum_ratio"] == pytest.approx(1.0, abs=0.03), run.label
+        assert m[run.label]["spinner_spin_ratio"] == pytest.approx(1.0, abs=0.03), run.label
+
+def test_restitution_one_does_not_gain_energy(bounce_runs):
+    """bounce = 1 brings the box back to at most its drop height (frame sampling can only lower
+    a measured peak, so any excess is energy the contact added)."""
+    m = gallery.measure_bounce(bounce_runs)
+    rebounds = m[bounce_runs[0].label]["rebounds"]
+    assert rebounds and max(rebounds) <= 1.0, rebounds
+
+def test_restitution_half_rebounds_a_quarter(bounce_runs):
+    """Restitution e sends the body back up with e times its impact speed: rebound = e² h."""
+    m = gallery.measure_bounce(bounce_runs)
+    first = m[bounce_runs[1].label]["rebounds"][0]
+    assert first == pytest.approx(0.25, abs=0.08), first
+
+def test_ducks_resting_contacts_resolved(ducks_runs):
+    """Ground contact is resolved: during the stacking no particle sinks more than half of its
+    depth into the ground, and at rest (last frame) less than a quarter."""
+    m = gallery.measure_ducks(ducks_runs[0])
+    assert m["ground_penetration_rel"] < 0.5, m
+    assert m["final_ground_penetration_rel"] < 0.25, m

@@ -17,7 +17,10 @@ def _cantilever_sag(substeps, iterations=1):
     end = np.flatnonzero(beam.x[:, 0] < 1e-9)
     tip = np.flatnonzero(beam.x[:, 0] > 0.65)
     s = SolverSettings(substeps=substeps, iterations=iterations)
-    model = Model.build([beam], Material(stiffness=0.2, damping=0.1, self_collision=False), s,
+    # 0.005: every soft body has a whole-body cluster now (the sag under gravity is ~g/(w ω₀²),
+    # see opd_core.solver.settings), so a visibly sagging beam needs a soft material; damping
+    # 0.6 so that the tip has nearly settled at 0.5 s (the sag is not sampled mid-swing)
+    model = Model.build([beam], Material(stiffness=0.005, damping=0.6, self_collision=False), s,
                         pins={0: end})
     state = State.rest(model)
     sim = Simulator(model, s)
@@ -43,7 +46,7 @@ def test_soft_cantilever_sag_does_not_depend_on_iterations():
 def _ball_rebound(substeps):
     ball = G.ball(0.15, 0.05, (0.0, 0.0, 0.35))
     s = SolverSettings(substeps=substeps)
-    model = Model.build([ball], Material(stiffness=0.05, damping=0.0, self_collision=False), s,
+    model = Model.build([ball], Material(stiffness=0.03, damping=0.0, self_collision=False), s,
                         ground=Ground())
     state = State.rest(model)
     sim = Simulator(model, s)

@@ -336,3 +336,17 @@ def test_state_checkpoint_resumes_bit_identically(tmp_path):
     for f in range(3, 6):
         sim2.step(b, f)
     assert np.array_equal(a.x, b.x) and np.array_equal(a.q, b.q)
+
+
+def test_soft_box_resting_on_the_ground_keeps_its_height():
+    """Stiffness 0.5 (ω₀ ≈ 300 rad/s for a 1 cm-scale body) sags by about g/ω₀² under its own
+    weight, not by a fraction of its height: the local clusters alone let an 8-layer, 8 cm lattice
+    box sink to 84 % (and the 15 cm bunny to 50 %) on the ground; the whole-body cluster keeps it."""
+    box = G.box(8, 8, 8, 0.01, origin=(0.0, 0.0, 0.006))
+    s = SolverSettings()
+    model = Model.build([box], [Material(stiffness=0.5)], s, ground=Ground())
+    state = State.rest(model)
+    sim = Simulator(model, s)
+    for f in range(48):
+        sim.step(state, f)
+    assert np.ptp(state.x[:, 2]) >= 0.9 * np.ptp(box.x[:, 2])

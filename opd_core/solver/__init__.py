@@ -40,12 +40,25 @@ Design, in one paragraph each (details in the module docstrings):
 - *Rigid at any resolution*: stiffness 1 makes a body one whole-body shape-matching cluster
   (:mod:`.shape_matching`); every iteration ends with the exact best rigid transform, so the
   neighbour distances do not change at 1k, 10k or 100k particles. Contacts enter that fit as
-  heavy (pivot) points. Soft bodies use the per-particle clusters of the paper.
+  heavy (pivot) points. Soft bodies use the per-particle clusters of the paper *and* the same
+  whole-body fit as one more cluster: each soft particle is pulled toward
+  (1 − w)·(mean local goal) + w·(body goal), w = ``simulator.BODY_GOAL_WEIGHT`` = 0.2. Local
+  clusters alone restore a deformation spanning k particles only at a rate ∝ 1/k² (a Jacobi
+  smoother), so a 400-particle bunny flattened to 50 % of its height at any stiffness.
 - *Material independent of the solver*: XPBD compliance per particle, α = 1/(m ω₀²) with
-  ω₀ from the stiffness (:mod:`.settings`); damping and bounce are rates / restitutions.
+  ω₀ = √(s/(1−s))/T from the stiffness and the body's own time scale T ∝ √(its size) (Froude:
+  a scene scaled to 1 mm or 1 km behaves alike; :mod:`.settings`); damping and bounce are
+  rates / restitutions.
+- *Prediction*: besides the exact quaternion update, every particle of an unpinned body gets
+  the centripetal term of its body's rotation (:func:`.integrate.predict`), so a free spin
+  keeps its angular momentum (a linear prediction lost 11 % in 0.63 s).
 - *Contacts*: ground half-space with the ellipsoid support distance; spatial hash + Minkowski
   sum normal for particle pairs, speculative between bodies (no tunnelling), Coulomb friction
-  at position level (:mod:`.contacts`).
+  at position level (:mod:`.contacts`). Ground bounce is a velocity-level restitution pass
+  after the position solve (Müller et al. 2020): v_n ← e·|ṽ_n| for contacts that approached,
+  0 for resting ones, so the rebound is e² × the drop height at any substep size; a rigid body
+  refits its velocity to its changed contacts (heavy points again). Pair contacts keep the
+  position-level push-out P + e(2A − P).
 - *Only what a scene uses*: each stage is its own kernel, called (and so compiled) only when
   :meth:`Model.stages` says it is needed. Models under ``simulator.SERIAL_BELOW`` particles run
   their kernels on one thread (thread start-up costs more than the work; same bits).

@@ -28,10 +28,13 @@ kept apart by their clusters, and a contact between them would only fight the sh
 Corrections are Jacobi-averaged per particle and written to a separate buffer (never into another
 particle's row). Friction is Coulomb at position level (Macklin et al. 2014, §6.1): the tangential
 displacement of the substep is removed if it is below μ_s times the penetration, otherwise
-reduced by μ_k times the penetration. Bounce e: a contact whose approach A = −n·(p − x) this
-substep is above the resting threshold 2|g|h² is pushed out by P + e(2A − P) instead of its
-penetration P: e = 0 stops it at the surface, e = 1 reflects the whole substep's motion, so it
-leaves with up to e times its approach speed. No division by a speed anywhere (the seed's σ
+reduced by μ_k times the penetration. Ground bounce e: the position solve pushes out the
+penetration only; :func:`ground_restitution` then sets the normal velocity of contacts that
+approached faster than 2|g|h to e times the approach speed (and of slower, resting ones to 0), so
+the rebound does not depend on h and a push-out adds no energy. Pair contacts: a contact whose
+approach A = −n·(p − x) this substep is above the resting threshold 2|g|h² is pushed out by
+P + e(2A − P) instead of its penetration P: e = 0 stops it at the surface, e = 1 reflects the
+whole substep's motion, so it leaves with up to e times its approach speed. No division by a speed anywhere (the seed's σ
 filter divided by |v| and gave NaN at rest); resting contacts stay quiet.
 """
 
@@ -60,10 +63,7 @@ def ground_contacts(p, x, shape, inv_m, soft, bounce, nx, ny, nz, height, ground
             continue
         pen = -d
         depth[i] = pen
-        approach = nx * (x[i, 0] - p[i, 0]) + ny * (x[i, 1] - p[i, 1]) + nz * (x[i, 2] - p[i, 2])
         push = pen
-        if approach > rest_threshold:
-            push += max(0.5 * (bounce[i] + ground_bounce) * (2.0 * approach - pen), 0.0)
         if soft[i]:
             p[i, 0] += push * nx
             p[i, 1] += push * ny
@@ -72,6 +72,34 @@ def ground_contacts(p, x, shape, inv_m, soft, bounce, nx, ny, nz, height, ground
             dp[i, 0] += push * nx
             dp[i, 1] += push * ny
             dp[i, 2] += push * nz
+
+
+@parallel_kernel
+def ground_restitution(v, v_pre, depth, bounce, nx, ny, nz, ground_bounce, rest_speed, flag):
+    """Velocity pass after the position solve (Müller et al. 2020, §3.5): a particle in ground
+    contact that approached with normal speed −ṽ_n > ``rest_speed`` (2|g|h) before the solve
+    leaves with e·(−ṽ_n), one approaching slower (resting) with 0, whatever the push-out of the
+    position solve gave it. So the rebound is e × the impact speed at any substep size, and
+    pushing out an old penetration adds no energy. ``flag[i]`` marks changed particles (rigid
+    bodies take them into their velocity fit, see :mod:`.shape_matching`).
+    """
+    n = v.shape[0]
+    for i in prange(n):
+        flag[i] = False
+        if depth[i] == 0.0:
+            continue
+        vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
+        if not vpre < 0.0:
+            continue
+        e = 0.5 * (bounce[i] + ground_bounce)
+        if -vpre <= rest_speed:
+            e = 0.0
+        vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
+        dv = -e * vpre - vn
+        v[i, 0] += dv * nx
+        v[i, 1] += dv * ny
+        v[i, 2] += dv * nz
+        flag[i] = True
 
 
 @parallel_kernel

@@ -12,7 +12,8 @@ from .linalg import angular_velocity_from, quat_rotate_exact, shape_matrix, solv
 
 
 @parallel_kernel
-def predict(x, v, q, omega, inv_m, gx, gy, gz, h, max_rotation, p, qp):
+def predict(x, v, q, omega, inv_m, gx, gy, gz, h, max_rotation, p, qp, body_s, spin_on, spin_centre,
+            spin):
     """v += h g; p = x + h v; q_p = exp(ω h)·q exactly (axis ω/|ω|, angle |ω|h).
 
     |ω|h is clamped to ``max_rotation`` (the guard's cap on spin per substep). Pinned
@@ -41,6 +42,28 @@ def predict(x, v, q, omega, inv_m, gx, gy, gz, h, max_rotation, p, qp):
             omega[i, 0] = wx
             omega[i, 1] = wy
             omega[i, 2] = wz
+        b = body_s[i]
+        if spin_on[b]:
+            # the centripetal term of the exact rotation of the body about its mass centre c at
+            # its angular velocity ω_b: v is the chord velocity of the last substep, so
+            # x + h v + 2(cos θ − 1) r⊥ (θ = |ω_b| h) is exactly c + h v_c + R(θ) r for a rigid
+            # spin. A linear prediction loses (ωh)²·3/8 of a free spin per substep (11 % in
+            # 0.63 s at the default substeps). Summed over the body it moves no momentum.
+            sx, sy, sz = spin[b, 0], spin[b, 1], spin[b, 2]
+            wl = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if wl * h > max_rotation:
+                wl = max_rotation / h
+            if wl > 0.0:
+                ws = math.sqrt(sx * sx + sy * sy + sz * sz)
+                nx, ny, nz = sx / ws, sy / ws, sz / ws
+                rx = x[i, 0] - spin_centre[b, 0]
+                ry = x[i, 1] - spin_centre[b, 1]
+                rz = x[i, 2] - spin_centre[b, 2]
+                d = nx * rx + ny * ry + nz * rz
+                f = 2.0 * (math.cos(wl * h) - 1.0)
+                p[i, 0] += f * (rx - d * nx)
+                p[i, 1] += f * (ry - d * ny)
+                p[i, 2] += f * (rz - d * nz)
         qw, qx, qy, qz = quat_rotate_exact(wx, wy, wz, h, q[i, 0], q[i, 1], q[i, 2], q[i, 3])
         qp[i, 0] = qw
         qp[i, 1] = qx

@@ -215,6 +215,14 @@ class Model:
         rot = quat_to_matrix_np(q)
         ell = np.einsum("nij,nj,nkj->nik", rot, radii**2, rot) * (m / 5.0)[:, None, None]
         self.body_ellipsoids = np.add.reduceat(ell, bstart[:-1], axis=0) if n else np.zeros((0, 3, 3))
+        # size of each body: radius of gyration of its rest shape, the particles' volumes
+        # included (> 0 for one particle); sets the body's time scale (settings.reference_step)
+        second = np.add.reduceat(m * np.sum(self.rest_rel_s**2, axis=1), bstart[:-1]) if n else np.zeros(0)
+        self.body_length = np.sqrt((second + np.trace(self.body_ellipsoids, axis1=1, axis2=2))
+                                   / self.body_mass) if n else np.zeros(0)
+        from .settings import reference_step
+
+        self.body_reference_step = np.array([reference_step(L) for L in self.body_length])
         # fixed-size chunks for deterministic reductions
         cs, ce, cb = [], [], []
         self.body_chunk_ptr = np.zeros(self.body_count + 1, dtype=np.int64)

@@ -2,15 +2,21 @@
 
 Material parameters mean the same thing at any ``substeps`` × ``iterations``:
 
-- ``stiffness`` s ∈ [0, 1] keeps the seed project's meaning at its reference step
-  ``REFERENCE_STEP`` = 1/300 s with one iteration, where plain PBD moved a particle the fraction
-  s of the way to its goal per step. We turn that into an XPBD compliance (Macklin et al. 2016):
-  each particle is tied to its shape-matching goal by a spring of angular frequency
-  ω₀ = √(s / (1 − s)) / REFERENCE_STEP, i.e. compliance α = 1 / (m ω₀²). With XPBD's λ the result
+- ``stiffness`` s ∈ [0, 1] keeps the seed project's meaning at a reference step T, where plain
+  PBD with one iteration moved a particle the fraction s of the way to its goal per step. We
+  turn that into an XPBD compliance (Macklin et al. 2016): each particle is tied to its local
+  and to its whole-body shape-matching goal by springs of angular frequency
+  ω₀ = √(s / (1 − s)) / T, i.e. compliance α = 1 / (m ω₀²).
+  T is relative to the body's own size L (its radius of gyration at rest):
+  T = ``REFERENCE_STEP`` · √(L / ``REFERENCE_LENGTH``) = 1/300 s · √(L / 0.1 m), the Froude time
+  scale √(L/g) with the standard g, so the same body scaled to 1 mm or 1 km with the same
+  gravity (frames scaled by √scale) moves alike: the sag under gravity relative to the body's
+  size depends on s alone: about g/(w ω₀² L) ≈ 5.5·10⁻³ (1 − s)/s with the whole-body goal
+  weight w = 0.2 (0.5 % at s = 0.5; soft at 0.005). With XPBD's λ the result
   no longer depends on the iteration count, and as substeps shrink it converges to the motion of
   that spring system. s = 1 is rigid (α = 0, see :mod:`.shape_matching`).
-- ``damping`` d ∈ [0, 1) is the fraction of the non-rigid velocity removed per reference step;
-  a substep h removes 1 − (1 − d)^(h / REFERENCE_STEP).
+- ``damping`` d ∈ [0, 1) is the fraction of the non-rigid velocity removed per reference step T
+  (the body's, as above); a substep h removes 1 − (1 − d)^(h / T).
 - ``bounce`` e ∈ [0, 1] is a restitution: the normal approach velocity of a new contact comes back
   as e times itself. It replaces the seed's σ filter (σ = 1000 ≈ e = 1, σ = 0.01 ≈ e = 0) and never
   divides by a speed.
@@ -24,31 +30,39 @@ from dataclasses import dataclass
 from .. import validate as V
 from ..errors import InputError
 
-#: Step of the seed project (s) at which ``stiffness`` and ``damping`` keep their old meaning.
+#: Step of the seed project (s) at which ``stiffness`` and ``damping`` keep their old meaning
+#: for a body of radius of gyration ``REFERENCE_LENGTH``.
 REFERENCE_STEP = 1.0 / 300.0
+#: Body size (m, radius of gyration) whose reference step is ``REFERENCE_STEP``.
+REFERENCE_LENGTH = 0.1
 
 
-def spring_omega(stiffness: float) -> float:
-    """Angular frequency ω₀ (rad/s) of the goal spring of a material with ``stiffness`` < 1."""
+def reference_step(length: float = REFERENCE_LENGTH) -> float:
+    """The reference step T (s) of a body of radius of gyration ``length`` (m): ∝ √length."""
+    return REFERENCE_STEP * math.sqrt(max(float(length), 1e-300) / REFERENCE_LENGTH)
+
+
+def spring_omega(stiffness: float, step: float = REFERENCE_STEP) -> float:
+    """Angular frequency ω₀ (rad/s) of the goal springs of a material with ``stiffness`` < 1."""
     s = float(stiffness)
     if s >= 1.0:
         return math.inf
-    return math.sqrt(s / (1.0 - s)) / REFERENCE_STEP
+    return math.sqrt(s / (1.0 - s)) / step
 
 
-def compliance_ratio(stiffness: float, h: float) -> float:
+def compliance_ratio(stiffness: float, h: float, step: float = REFERENCE_STEP) -> float:
     """β = α̃ / w = 1 / (ω₀ h)²: the mass-free XPBD compliance of one substep h (0 = rigid)."""
     s = float(stiffness)
     if s >= 1.0:
         return 0.0
     if s <= 0.0:
         return math.inf
-    return 1.0 / (spring_omega(s) * h) ** 2
+    return 1.0 / (spring_omega(s, step) * h) ** 2
 
 
-def damping_per_substep(damping: float, h: float) -> float:
+def damping_per_substep(damping: float, h: float, step: float = REFERENCE_STEP) -> float:
     """Fraction of the non-rigid velocity removed in one substep of length h."""
-    return 1.0 - (1.0 - float(damping)) ** (h / REFERENCE_STEP)
+    return 1.0 - (1.0 - float(damping)) ** (h / step)
 
 
 @dataclass(frozen=True)
@@ -60,7 +74,8 @@ class Material:
     stiffness : float in [0, 1]
         0.005 is a soft body, 1 a rigid one (whole-body rigid projection).
     damping : float in [0, 1)
-        Non-rigid velocity removed per 1/300 s (PBD 2007 damping: rigid motion survives).
+        Non-rigid velocity removed per reference step (1/300 s for a body of 10 cm radius of
+        gyration, ∝ √size; PBD 2007 damping: rigid motion survives).
     bounce : float in [0, 1]
         Restitution of contacts (ground and particle–particle, averaged with the other side).
     static_friction, dynamic_friction : float >= 0

@@ -15,6 +15,9 @@ c_k + R_k(x̄_i − c̄_k) of the clusters that contain it (its own and its neig
 symmetric) and moves toward their mean with an XPBD compliance (Macklin et al. 2016):
 Δλ = (−C − βλ)/(1 + β), p += Δλ, with β = 1/(ω₀h)² from :func:`.settings.compliance_ratio`.
 Nothing is scattered, so there are no racing writes and any thread count gives the same bits.
+Each soft body is also one whole-body cluster, fitted like a rigid body (below, on p alone, with
+pinned particles as pivots): the particle's goal is the blend (1 − w)·(mean local goal) +
+w·(T + R r̄_i), w = ``simulator.BODY_GOAL_WEIGHT`` (see :func:`gather_goals`).
 
 Rigid bodies (stiffness 1) are *one* cluster: the whole body. Local clusters with zero compliance
 only converge to rigidity with a number of iterations that grows with the graph's diameter
@@ -149,8 +152,17 @@ def _goal_term(i, k, x_rest, centre, rot, rest_centre):
 
 @parallel_kernel
 def gather_goals(p, qp, q_rest, x_rest, centre, rot, quat, rest_centre, nbr_ptr, nbr_idx, soft,
-                 inv_m, beta, lam, residual):
-    """Each soft particle moves toward the mean goal of the clusters containing it (XPBD).
+                 inv_m, beta, lam, residual, rest_rel, body_s, body_centre, body_quat, body_weight):
+    """Each soft particle moves toward its goal (XPBD): the mean of (a) the mean goal of the
+    local clusters containing it and (b) its body goal T + R r̄_i, the whole body's best rigid
+    pose (:func:`rigid_chunk_sums` / :func:`rigid_bodies_solve` on the soft bodies).
+
+    (b) is the whole-body cluster of soft bodies: local clusters alone restore a deformation that
+    spans many particles at a rate that falls with the square of its size in particles (a Jacobi
+    smoother), so a 15 cm, 400-particle bunny sagged to half its height on the ground at any
+    stiffness. With (b) every non-rigid mode is restored, and the sag under gravity is about the
+    g/ω₀² of the stiffness. One constraint to the mean goal (not two in sequence) keeps the
+    XPBD step exact for the two springs, so substeps converge as fast as before.
 
     Also sets its orientation to R_i q̄_i. Reads only cluster results and its own p: no races.
     """
@@ -165,9 +177,14 @@ def gather_goals(p, qp, q_rest, x_rest, centre, rot, quat, rest_centre, nbr_ptr,
             gy += ty
             gz += tz
         inv_count = 1.0 / (nbr_ptr[i + 1] - nbr_ptr[i] + 1)
-        cx = p[i, 0] - gx * inv_count
-        cy = p[i, 1] - gy * inv_count
-        cz = p[i, 2] - gz * inv_count
+        b = body_s[i]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(
+            body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
+        bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
+        wl = 1.0 - body_weight
+        cx = p[i, 0] - (wl * gx * inv_count + body_weight * (body_centre[b, 0] + r00 * bx + r01 * by + r02 * bz))
+        cy = p[i, 1] - (wl * gy * inv_count + body_weight * (body_centre[b, 1] + r10 * bx + r11 * by + r12 * bz))
+        cz = p[i, 2] - (wl * gz * inv_count + body_weight * (body_centre[b, 2] + r20 * bx + r21 * by + r22 * bz))
         residual[i] = math.sqrt(cx * cx + cy * cy + cz * cz)
         rw, rx, ry, rz = quat_mul(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
                                   q_rest[i, 0], q_rest[i, 1], q_rest[i, 2], q_rest[i, 3])
@@ -206,11 +223,13 @@ NSUM = 16
 
 @parallel_kernel
 def rigid_chunk_sums(p, dp, m, pinned, rest_rel, chunk_start, chunk_end, chunk_body,
-                     body_rigid, body_mass, heavy, body_centre, out):
+                     body_rigid, body_mass, heavy, body_centre, out, use_dp=True):
     """Per chunk of a rigid body: Σw, Σw P, Σw B, Σw P Bᵀ with P = p + dp − T, B = r̄ (16).
 
     Weights are the masses, except that pinned particles and particles with a contact correction
     dp weigh ``heavy`` × the body's mass (see the module docstring); T is the body's last pose.
+    ``body_rigid`` selects the bodies to fit; ``use_dp`` = False fits p alone (the whole-body
+    cluster of soft bodies, where contacts move p directly).
     """
     for c in prange(chunk_start.shape[0]):
         b = chunk_body[c]
@@ -222,11 +241,17 @@ def rigid_chunk_sums(p, dp, m, pinned, rest_rel, chunk_start, chunk_end, chunk_b
         big = heavy * body_mass[b]
         for i in range(chunk_start[c], chunk_end[c]):
             w = m[i]
-            if pinned[i] or dp[i, 0] != 0.0 or dp[i, 1] != 0.0 or dp[i, 2] != 0.0:
+            px = p[i, 0] - tx
+            py = p[i, 1] - ty
+            pz = p[i, 2] - tz
+            if pinned[i]:
                 w = big
-            px = p[i, 0] + dp[i, 0] - tx
-            py = p[i, 1] + dp[i, 1] - ty
-            pz = p[i, 2] + dp[i, 2] - tz
+            if use_dp:
+                if dp[i, 0] != 0.0 or dp[i, 1] != 0.0 or dp[i, 2] != 0.0:
+                    w = big
+                px += dp[i, 0]
+                py += dp[i, 1]
+                pz += dp[i, 2]
             bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
             out[c, 0] += w
             out[c, 1] += w * px
@@ -312,3 +337,69 @@ def rigid_apply(p, qp, q_rest, rest_rel, body_s, rigid, body_centre, body_quat):
         qp[i, 1] = rx
         qp[i, 2] = ry
         qp[i, 3] = rz
+
+
+@parallel_kernel
+def velocity_chunk_sums(x, v, omega, m, flag, shape, chunk_start, chunk_end, chunk_body, body_ptr,
+                        body_active, body_mass, heavy, out):
+    """Sums of the weighted rigid velocity fit (as :func:`.integrate.damping_chunk_sums`, with
+    the particles flagged by the ground restitution pass weighing ``heavy`` × the body's mass):
+    the rigid body's velocity after a restitution change is the rigid field closest to the
+    changed contact velocities, so a single contact acts as a pivot (as in the position fit)."""
+    for c in prange(chunk_start.shape[0]):
+        b = chunk_body[c]
+        for k in range(out.shape[1]):
+            out[c, k] = 0.0
+        if not body_active[b]:
+            continue
+        ref = body_ptr[b]
+        big = heavy * body_mass[b]
+        for i in range(chunk_start[c], chunk_end[c]):
+            mi = m[i]
+            if flag[i]:
+                mi = big
+            rx = x[i, 0] - x[ref, 0]
+            ry = x[i, 1] - x[ref, 1]
+            rz = x[i, 2] - x[ref, 2]
+            out[c, 0] += mi
+            out[c, 1] += mi * rx
+            out[c, 2] += mi * ry
+            out[c, 3] += mi * rz
+            out[c, 4] += mi * v[i, 0]
+            out[c, 5] += mi * v[i, 1]
+            out[c, 6] += mi * v[i, 2]
+            e = 0.2 * mi
+            tr = shape[i, 0] + shape[i, 3] + shape[i, 5]
+            ox, oy, oz = omega[i, 0], omega[i, 1], omega[i, 2]
+            sx = e * ((tr - shape[i, 0]) * ox - shape[i, 1] * oy - shape[i, 2] * oz)
+            sy = e * (-shape[i, 1] * ox + (tr - shape[i, 3]) * oy - shape[i, 4] * oz)
+            sz = e * (-shape[i, 2] * ox - shape[i, 4] * oy + (tr - shape[i, 5]) * oz)
+            out[c, 7] += mi * (ry * v[i, 2] - rz * v[i, 1]) + sx
+            out[c, 8] += mi * (rz * v[i, 0] - rx * v[i, 2]) + sy
+            out[c, 9] += mi * (rx * v[i, 1] - ry * v[i, 0]) + sz
+            out[c, 10] += mi * rx * rx + e * shape[i, 0]
+            out[c, 11] += mi * rx * ry + e * shape[i, 1]
+            out[c, 12] += mi * rx * rz + e * shape[i, 2]
+            out[c, 13] += mi * ry * ry + e * shape[i, 3]
+            out[c, 14] += mi * ry * rz + e * shape[i, 4]
+            out[c, 15] += mi * rz * rz + e * shape[i, 5]
+
+
+@parallel_kernel
+def rigid_velocity_apply(x, v, omega, body_s, rigid, body_active, motion):
+    """v_i = v_c + ω × (x_i − c), ω_i = ω for the particles of the bodies refitted."""
+    n = x.shape[0]
+    for i in prange(n):
+        b = body_s[i]
+        if not rigid[i] or not body_active[b]:
+            continue
+        rx = x[i, 0] - motion[b, 0]
+        ry = x[i, 1] - motion[b, 1]
+        rz = x[i, 2] - motion[b, 2]
+        wx, wy, wz = motion[b, 6], motion[b, 7], motion[b, 8]
+        v[i, 0] = motion[b, 3] + wy * rz - wz * ry
+        v[i, 1] = motion[b, 4] + wz * rx - wx * rz
+        v[i, 2] = motion[b, 5] + wx * ry - wy * rx
+        omega[i, 0] = wx
+        omega[i, 1] = wy
+        omega[i, 2] = wz

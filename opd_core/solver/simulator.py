@@ -7,12 +7,14 @@ reports the JIT time; ``bench/bench_step.py`` measures the saving).
 
 One substep of length h:
 
-1. predict: v += h g, p = x + h v, q_p = exp(ω h) q (|ω|h clamped); pins to their targets;
+1. predict: v += h g, p = x + h v + the centripetal term of the body's spin, q_p = exp(ω h) q
+   (|ω|h clamped); pins to their targets;
 2. contacts of the substep: support shape matrices, spatial hash + narrow phase (speculative);
-3. ``iterations`` times: soft shape matching (clusters → gathered XPBD goals), ground contacts
-   and friction, pair contacts and friction, then the rigid fit of every rigid body (which takes
-   its contact corrections in as a rigid-body response);
-4. v = (p − x)/h, ω from the shortest arc, x = p; PBD damping of non-rigid motion;
+3. ``iterations`` times: soft shape matching (local clusters and the whole-body fit → gathered
+   XPBD goals), ground contacts and friction, pair contacts and friction, then the rigid fit of
+   every rigid body (which takes its contact corrections in as a rigid-body response);
+4. v = (p − x)/h, ω from the shortest arc, x = p; ground restitution at velocity level (rigid
+   bodies refit their velocity); PBD damping of non-rigid motion;
 5. stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
    :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
 """
@@ -39,6 +41,18 @@ SERIAL_BELOW = 16384
 SELF_RELAX = 0.05
 #: Same-body pairs closer at rest than this × their bounding radii never self-collide.
 SELF_EXCLUSION = 2.0
+#: Weight (× the body's mass) of a pinned particle in the whole-body fit of a soft body: the
+#: goal pivots about the pins (1e6 like rigid contacts would cost 6 digits of the fit).
+SOFT_PIN_WEIGHT = 1.0e3
+#: Weight (× the body's mass) of a contact in a rigid body's velocity refit after the ground
+#: restitution pass: large enough to meet the contact velocities, small enough to keep digits.
+VELOCITY_FIT_WEIGHT = 1.0e3
+#: Weight of the whole-body goal in a soft particle's goal (the rest: its local clusters).
+BODY_GOAL_WEIGHT = 0.2
+#: Rotation-extraction sweeps of a soft body's whole-body fit, × ``rotation_iterations``: its
+#: warm start (the first particle's orientation) can be far from a bent body's best rotation,
+#: and one fit per body per iteration is cheap.
+BODY_ROTATION_ITERATIONS = 8
 #: Gauss–Seidel sweeps over one particle's own contacts (see contacts.pair_contacts).
 CONTACT_SWEEPS = 2
 from .settings import SolverSettings, compliance_ratio, damping_per_substep
@@ -72,9 +86,11 @@ class Simulator:
         n = model.particle_count
         s = self.settings
         self.h = 1.0 / (s.fps * s.substeps)
-        self.beta_s = np.array([compliance_ratio(k, self.h) for k in model.stiffness_s]) if n else np.zeros(0)
+        self.beta_s = np.array([compliance_ratio(k, self.h, t) for k, t in
+                                zip(model.stiffness_s, model.body_reference_step[model.body_s])]) if n else np.zeros(0)
         self.damping_factor = np.array(
-            [0.0 if r else damping_per_substep(d, self.h) for d, r in zip(model.body_damping, model.body_rigid)])
+            [0.0 if r else damping_per_substep(d, self.h, t) for d, r, t in
+             zip(model.body_damping, model.body_rigid, model.body_reference_step)])
         self.uses_damping = bool(np.any(self.damping_factor > 0.0))
         g = np.asarray(s.gravity, dtype=np.float64)
         self.rest_threshold = 2.0 * float(np.linalg.norm(g)) * self.h * self.h
@@ -89,8 +105,16 @@ class Simulator:
         if model.uses_soft:
             self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
             self.lam = z((n, 3))
-        if model.uses_ground or model.uses_pairs or self.uses_damping:
+            self.body_soft = ~model.body_rigid
+        if model.uses_ground or model.uses_pairs or self.uses_damping or model.uses_soft:
             self.shape = z((n, 6))
+        # per body: rotate in the prediction (see integrate.predict) about centre at spin
+        self.spin_on = ~model.body_pinned
+        self.spin_centre, self.spin = z((model.body_count, 3)), z((model.body_count, 3))
+        if model.uses_soft:
+            self.spin_sums = z((model.chunk_start.shape[0], 16))
+            self.spin_motion = z((model.body_count, 9))
+            self.spin_soft = ~model.body_rigid & ~model.body_pinned
         if model.uses_pairs:
             cap = s.contact_capacity
             self.cand_j = np.zeros((n, cap), dtype=np.int64)
@@ -117,6 +141,11 @@ class Simulator:
             self.damp_active = self.damping_factor > 0.0
         if model.uses_ground:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
+            self.v_pre = z((n, 3))
+            self.rest_flag = np.zeros(n, dtype=np.bool_)
+            self.rest_speed = 2.0 * float(np.linalg.norm(g)) * self.h
+            self.refit_sums = z((model.chunk_start.shape[0], 16))
+            self.refit_motion = z((nb, 9))
         self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
 
     # ------------------------------------------------------------------ public
@@ -186,7 +215,7 @@ class Simulator:
                        self.x, self.v, self.q, self.omega)
         self.depth_ground[:] = 0.0
         self.depth_pairs[:] = 0.0
-        if model.uses_rigid:
+        if model.body_count:
             # body pose T = mass centre (the image of the rest mass centre); the rotation is
             # warm-started from the predicted orientations in every substep
             first = model.body_ptr_s[:-1]
@@ -206,20 +235,22 @@ class Simulator:
         model, s, h = self.model, self.settings, self.h
         gx, gy, gz = s.gravity
         x, v, q, omega, p, qp = self.x, self.v, self.q, self.omega, self.p, self.qp
-        I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp)
+        contacts = model.uses_ground or model.uses_pairs
+        if contacts or self.uses_damping or model.uses_soft:
+            I.shape_matrices(q, model.radii_s, self.shape)
+        self._body_spin()
+        I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
+                  model.body_s, self.spin_on, self.spin_centre, self.spin)
         if model.uses_pins:
             for _k, idx, target in model.pin_groups:
                 if target is not None:
                     p[idx] = np.asarray(target(t0 + h), dtype=np.float64).reshape(-1, 3)
-        contacts = model.uses_ground or model.uses_pairs
-        if contacts or self.uses_damping:
-            I.shape_matrices(q, model.radii_s, self.shape)
         lost = 0
         if model.uses_pairs:
             lost = self._find_pairs()
         if model.uses_soft:
             self.lam[:] = 0.0
-        if model.uses_rigid:
+        if model.body_count:
             # warm start each body's rotation from its predicted orientation exp(ωh)·q: the
             # extraction then only has to find the small residual, and spin is not lost
             first = model.body_ptr_s[:-1]
@@ -233,10 +264,18 @@ class Simulator:
                                      model.cluster_rest_centre_s, model.nbr_ptr_s, model.nbr_idx_s,
                                      model.soft_s, s.rotation_iterations, self.centre, self.rot,
                                      self.quat)
+                SM.rigid_chunk_sums(p, self.dp, model.m_s, model.pinned_s, model.rest_rel_s,
+                                    model.chunk_start, model.chunk_end, model.chunk_body,
+                                    self.body_soft, model.body_mass, SOFT_PIN_WEIGHT,
+                                    self.body_centre, self.chunk_sums, False)
+                SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, self.body_soft,
+                                      model.body_ellipsoids, self.body_centre, self.body_quat,
+                                      BODY_ROTATION_ITERATIONS * s.rotation_iterations)
                 SM.gather_goals(p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot,
                                 self.quat, model.cluster_rest_centre_s, model.nbr_ptr_s,
                                 model.nbr_idx_s, model.soft_s, model.inv_m_s, self.beta_s,
-                                self.lam, self.residual)
+                                self.lam, self.residual, model.rest_rel_s, model.body_s,
+                                self.body_centre, self.body_quat, BODY_GOAL_WEIGHT)
             if contacts:
                 self.dp[:] = 0.0
             if model.uses_ground:
@@ -261,7 +300,11 @@ class Simulator:
                 self._rigid_fit(p)
                 SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.rigid_s, self.body_centre, self.body_quat)
+        if model.uses_ground:
+            self.v_pre[:] = v
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
+        if model.uses_ground:
+            self._ground_restitution()
         if self.uses_damping:
             I.damping_chunk_sums(x, v, omega, model.m_s, self.shape,
                                  model.chunk_start, model.chunk_end, model.chunk_body,
@@ -270,6 +313,45 @@ class Simulator:
                              model.body_ptr_s, x, self.body_motion)
             I.damping_apply(x, v, model.body_s, model.inv_m_s, self.body_motion, self.damping_factor)
         return lost
+
+    def _body_spin(self) -> None:
+        """Centre and angular velocity of each body for the prediction: a rigid body's pose
+        centre and spin; a soft body's mass centre and ω = I⁻¹L (as the damping computes them)."""
+        model = self.model
+        first = model.body_ptr_s[:-1]
+        self.spin_centre[:] = self.body_centre
+        self.spin[:] = self.omega[first]
+        if model.uses_soft:
+            I.damping_chunk_sums(self.x, self.v, self.omega, model.m_s, self.shape,
+                                 model.chunk_start, model.chunk_end, model.chunk_body,
+                                 model.body_ptr_s, self.spin_soft, self.spin_sums)
+            I.damping_bodies(self.spin_sums, model.body_chunk_ptr, self.spin_soft,
+                             model.body_ptr_s, self.x, self.spin_motion)
+            soft = self.spin_soft
+            self.spin_centre[soft] = self.spin_motion[soft, 0:3]
+            self.spin[soft] = self.spin_motion[soft, 6:9]
+
+    def _ground_restitution(self) -> None:
+        """Velocity-level restitution of ground contacts; rigid bodies refit their velocity."""
+        model = self.model
+        nx, ny, nz = self.ground_n
+        flag = self.rest_flag
+        C.ground_restitution(self.v, self.v_pre, self.depth_ground, model.bounce_s, nx, ny, nz,
+                             model.ground.bounce, self.rest_speed, flag)
+        if not model.uses_rigid:
+            return
+        hit = np.logical_or.reduceat(flag, model.body_ptr_s[:-1]) & model.body_rigid
+        if not hit.any():
+            return
+        # the spin terms use the shapes of the substep's start (as the damping does)
+        SM.velocity_chunk_sums(self.x, self.v, self.omega, model.m_s, flag, self.shape,
+                               model.chunk_start, model.chunk_end, model.chunk_body,
+                               model.body_ptr_s, hit, model.body_mass, VELOCITY_FIT_WEIGHT,
+                               self.refit_sums)
+        I.damping_bodies(self.refit_sums, model.body_chunk_ptr, hit, model.body_ptr_s, self.x,
+                         self.refit_motion)
+        SM.rigid_velocity_apply(self.x, self.v, self.omega, model.body_s, model.rigid_s, hit,
+                                self.refit_motion)
 
     def _find_pairs(self) -> int:
         """Broad + narrow phase of the substep; returns the number of dropped contacts.

@@ -1,0 +1,53 @@
+"""Gallery checks that OPD does not meet yet, kept honest and NOT collected by the suite.
+
+Each test is the physically right version of a seed observation (issue 7) that the solver does
+not yet meet (numbers in the session note). pytest collects only ``test_*.py``, so these run only
+when named: ``python -m pytest -q tests/pending_gallery.py``. Move a test into ``test_gallery.py``
+once it passes.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from opd_core import gallery
+from test_gallery import (bounce_runs, damping_runs, ducks_runs, friction_runs,  # noqa: F401
+                          stiffness_runs, timestep_runs)
+
+
+def test_body_at_rest_comes_to_rest(bounce_runs):
+    """A soft box released at rest just above the ground (bounce 0) settles: after 0.75 s no
+    particle moves faster than 1 cm/s."""
+    m = gallery.measure_bounce(bounce_runs)[bounce_runs[2].label]
+    assert m["resting_max_speed_last_half"] < 0.01, m
+
+def test_soft_body_recovers_its_shape(stiffness_runs):
+    """The soft bunny deforms on landing and then recovers: at the end its shape error is at most
+    half of the landing peak (the peak within 0.5 s of touching the ground)."""
+    run = stiffness_runs[0]
+    k = run.body("soft")
+    err = gallery.shape_error(run, k)
+    touch = gallery.first_contact_frame(run, k, 0.05)
+    assert touch > 0
+    peak = err[touch:touch + int(0.5 * run.fps)].max()
+    assert peak > 0.02
+    assert err[-1] <= 0.5 * peak, (peak, err[-1])
+
+def test_frictionless_rider_keeps_sliding(friction_runs):
+    """Without friction nothing but the sled's own bumps acts along the contact: the rider keeps
+    most of its 1.5 m/s relative speed, slipping at least 80 % of 1.5 m/s × 0.3 s = 0.45 m."""
+    m = gallery.measure_friction(friction_runs)[friction_runs[0].label]
+    assert m["rider_slip_0_3s_m"] >= 0.8 * 0.45, m
+
+def test_timestep_matches_reference(timestep_runs):
+    """At the seed's 3e-2 s step, OPD with its 8 substeps matches the 64-substep reference within
+    the report's default tolerance (1 % RMS of the bounding-box diagonal, worst frame)."""
+    m = gallery.measure_timestep(timestep_runs)
+    assert m[timestep_runs[1].label]["rms_worst_pct"] <= 1.0, m
+
+def test_timestep_landing_flat_does_not_slide(timestep_runs):
+    """The seed's "sliding artefact": a box landing flat must not drift sideways. Before the
+    second box reaches it, the lander's centre moves less than 1 % of its width (3 mm)."""
+    m = gallery.measure_timestep(timestep_runs)
+    for run in timestep_runs[1:]:
+        assert m[run.label]["lander_drift_before_contact_m"] < 0.003, (run.label, m[run.label])
