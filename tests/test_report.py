@@ -38,6 +38,11 @@ def test_grid_holds_the_equal_cost_diagonals():
     assert costs == sorted(costs)
     ref, check = reference_settings(grid)
     assert ref.substeps > 8 and check.substeps == 2 * ref.substeps and ref.iterations == 4
+    # a stiff soft material pushes the reference finer: ω₀·h ≤ 0.1 at 24 fps
+    stiff, _ = reference_settings(grid, fps=24.0, max_spring_omega=419.0)
+    assert stiff.substeps == 256 and 419.0 / (24.0 * stiff.substeps) <= 0.1
+    capped, _ = reference_settings(grid, fps=24.0, max_spring_omega=1e9)
+    assert capped.substeps == 2048
 
 
 def test_pareto_front_matches_brute_force():
@@ -143,7 +148,9 @@ def test_report_files(small_report):
     out, result = small_report
     doc = json.loads((out / "report.json").read_text())
     assert len(doc["runs"]) == 4 * 2
-    assert doc["reference"]["substeps"] == 32 and doc["reference"]["check_label"] == "64s×2i"
+    ref = doc["reference"]
+    assert ref["substeps"] >= 32 and ref["check_label"] == f"{2 * ref['substeps']}s×2i"
+    assert ref["max_spring_omega"] > 0 and ref["omega_h"] <= 0.1  # resolves the stiffest spring
     rows = list(csv.DictReader((out / "report.csv").open()))
     assert [r["label"] for r in rows] == [r["label"] for r in doc["runs"]]
     assert (out / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

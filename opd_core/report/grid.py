@@ -52,11 +52,32 @@ def sweep_settings(max_substeps: int, max_iterations: int) -> list[SolverSetting
     return sorted(grid, key=lambda st: (st.cost_per_frame, st.substeps, st.iterations))
 
 
-def reference_settings(tested: list[SolverSetting]) -> tuple[SolverSetting, SolverSetting]:
-    """(reference, check): the reference and the run twice as fine that measures its error."""
+#: The reference resolves the stiffest goal spring: ω₀·h ≤ this (XPBD integrates the springs
+#: implicitly, which damps them by an h-dependent amount until ω₀·h ≪ 1).
+REFERENCE_OMEGA_H = 0.1
+#: Upper bound on the reference's substeps; a stiffer scene is reported as not converged.
+MAX_REFERENCE_SUBSTEPS = 2048
+
+
+def reference_settings(
+    tested: list[SolverSetting], fps: float = 24.0, max_spring_omega: float = 0.0
+) -> tuple[SolverSetting, SolverSetting]:
+    """(reference, check): the reference and the run twice as fine that measures its error.
+
+    The reference takes ``REFERENCE_FACTOR`` × the finest tested substeps, or more — the next
+    power of two with ω₀·h ≤ ``REFERENCE_OMEGA_H`` for the scene's stiffest soft material (up to
+    ``MAX_REFERENCE_SUBSTEPS``): measured on the bunny at stiffness 0.5 (ω₀ = 419 rad/s), runs
+    converge at first order only once ω₀·h < 0.3, so a reference at 64 substeps of 24 fps was
+    itself 27 % off.
+    """
     finest_s = max(st.substeps for st in tested)
     finest_i = max(st.iterations for st in tested)
-    reference = SolverSetting(finest_s * REFERENCE_FACTOR, finest_i)
+    substeps = finest_s * REFERENCE_FACTOR
+    if max_spring_omega > 0.0:
+        needed = max_spring_omega / (REFERENCE_OMEGA_H * fps)
+        while substeps < needed and substeps * 2 <= MAX_REFERENCE_SUBSTEPS:
+            substeps *= 2
+    reference = SolverSetting(substeps, finest_i)
     check = SolverSetting(reference.substeps * 2, finest_i)
     return reference, check
 

@@ -3,7 +3,8 @@
 ``run_report(scene, out_dir)`` does, in order:
 
 1. prepares the scene once (graphs, skinning weights) so every run simulates the same particles;
-2. runs the reference (``REFERENCE_FACTOR`` × the finest tested substeps) and a check twice as
+2. runs the reference (``REFERENCE_FACTOR`` × the finest tested substeps, or more so that it
+   resolves the stiffest goal spring, see :func:`.grid.reference_settings`) and a check twice as
    fine; their difference is the reference's own error. If it is above a quarter of the
    tolerance, the reference has not converged and the report says so instead of ranking errors
    it cannot resolve;
@@ -103,7 +104,7 @@ def run_report(
 
     prepared = prepare_scene(scene, settings.frames)
     tested = sweep_settings(settings.max_substeps, settings.max_iterations)
-    reference, check = reference_settings(tested)
+    reference, check = reference_settings(tested, prepared.fps, prepared.max_spring_omega)
     say(f"reference {reference.label} and check {check.label}, {prepared.frames} frames, "
         f"{prepared.particle_count} particles")
 
@@ -160,7 +161,8 @@ def run_report(
                            np.array([r["rms_worst_pct"] for r in one_iter]))
     ref_info = {
         "label": reference.label, "substeps": reference.substeps, "iterations": reference.iterations,
-        "check_label": check.label, "own_error_rms_worst_pct": ref_error_pct,
+        "check_label": check.label, "max_spring_omega": prepared.max_spring_omega,
+        "omega_h": prepared.max_spring_omega / (prepared.fps * reference.substeps), "own_error_rms_worst_pct": ref_error_pct,
         "own_error": ref_self, "converged": converged,
     }
     summary = {

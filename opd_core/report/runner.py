@@ -32,6 +32,8 @@ class PreparedScene:
         Bodies carry their world-space graph; the frame range is the report's.
     diagonals : list[float]
         Rest bounding-box diagonal of each body's mesh in its own coordinates (the PC2's), metres.
+    max_spring_omega : float
+        Stiffest soft material's goal-spring frequency ω₀ (rad/s; 0 when all bodies are rigid).
     """
 
     scene: Any
@@ -42,6 +44,7 @@ class PreparedScene:
     vertex_count: int
     diagonals: list[float]
     mean_radius: float
+    max_spring_omega: float = 0.0
 
 
 @dataclass
@@ -88,6 +91,10 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
             raise InputError(f"report: body {body.name!r} has a zero-size mesh; give it some extent")
         diagonals.append(diag)
     radii = np.concatenate([b.graph.radii for b in scene.bodies])
+    from ..solver import Model
+
+    model = Model.build([b.graph for b in scene.bodies], [b.material for b in scene.bodies], scene.solver,
+                        ground=scene.ground)
     name = Path(scene.source).stem if scene.source else "scene"
     return PreparedScene(
         scene=scene,
@@ -98,6 +105,7 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
         vertex_count=int(sum(b.vertices.shape[0] for b in scene.bodies)),
         diagonals=diagonals,
         mean_radius=float(np.cbrt(np.prod(radii, axis=1)).mean()),
+        max_spring_omega=model.max_spring_omega(),
     )
 
 

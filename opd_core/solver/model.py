@@ -258,6 +258,21 @@ class Model:
         return self
 
     # ---------------------------------------------------------------- helpers
+    def max_spring_omega(self) -> float:
+        """Largest goal-spring angular frequency ω₀ (rad/s) of the soft particles (0 if none).
+
+        A substep h resolves those springs only when ω₀·h ≪ 1; above that XPBD's implicit
+        integration damps them by an amount that depends on h (the quality report uses this to
+        pick a reference fine enough to be converged).
+        """
+        from .settings import spring_omega
+
+        soft = ~self.rigid_s
+        if not np.any(soft):
+            return 0.0
+        steps = self.body_reference_step[self.body_s[soft]]
+        return float(max(spring_omega(s, t) for s, t in zip(self.stiffness_s[soft], steps)))
+
     def stages(self) -> dict[str, bool]:
         """Which solver stages run (and get compiled) for this model."""
         return {
