@@ -203,11 +203,8 @@ def _stats_dict(stats: Any) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- setup
 def _colliders_for_model(scene: Scene) -> list[Any] | None:
-    """Colliders for ``Model.build``: the scene's ColliderSpecs moved to world space.
-
-    The solver does not support static mesh colliders yet (``Model.build`` says so with an
-    InputError, which the command line reports with status 2); this is where they will plug in.
-    """
+    """Colliders for ``Model.build``: the scene's ColliderSpecs moved to world space (the solver
+    takes any object with ``vertices``, ``faces`` and the two friction coefficients)."""
     if not scene.colliders:
         return None
     return [dataclasses.replace(c, vertices=c.world_vertices(), matrix_world=np.eye(4)) for c in scene.colliders]

@@ -71,7 +71,7 @@ def _assert(checks, name):
     "point_cache_plays_same_positions",
     "basis_made_by_opd_is_removed_by_free_bake",
     "several_bodies_and_parenting_bake_together",
-    "collider_bakes_or_is_reported_without_changes",
+    "collider_bakes_and_is_left_untouched",
     "panels_draw_existing_properties_and_operators",
     "headless_script_runs_in_bpy",
 ])

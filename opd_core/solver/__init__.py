@@ -22,6 +22,8 @@ Public API (the bake driver, the add-on, the benchmarks and the tests use only t
   normal=(0, 0, 1))``.
 - :class:`SolverSettings` ``(fps=24.0, substeps=12, iterations=1, gravity=(0, 0, -9.81),
   max_speed=500.0, max_rotation=0.5, contact_capacity=16, rotation_iterations=4)``.
+- :class:`Collider` ``(vertices, faces, static_friction=0.5, dynamic_friction=0.4)``: a static
+  world-space triangle mesh (:mod:`.colliders`).
 - :meth:`Model.build` ``(graphs, materials, settings, ground=None, pins=None, colliders=None)``:
   ``model.object_offsets`` (K+1,), ``model.object_of_particle`` (N,), ``model.body_of_particle``
   (N,) in input order; ``model.stages()`` says which stages run. Pins: ``{k: indices}``,
@@ -59,6 +61,9 @@ Design, in one paragraph each (details in the module docstrings):
   0 for resting ones, so the rebound is e² × the drop height at any substep size; a rigid body
   refits its velocity to its changed contacts (heavy points again). Pair contacts keep the
   position-level push-out P + e(2A − P).
+- *Static mesh colliders*: the ground contact on a plane per particle — n from the closest
+  point on the nearby triangles (a grid built once, cells of the particles' size), height n·c —
+  found once per substep within the bounding radius plus the substep's motion (:mod:`.colliders`).
 - *Only what a scene uses*: each stage is its own kernel, called (and so compiled) only when
   :meth:`Model.stages` says it is needed. Models under ``simulator.SERIAL_BELOW`` particles run
   their kernels on one thread (thread start-up costs more than the work; same bits).
@@ -72,9 +77,10 @@ reductions use fixed chunks summed in order. Modules: :mod:`.settings`, :mod:`.m
 
 from __future__ import annotations
 
+from .colliders import Collider
 from .model import Model, Pin
 from .settings import Ground, Material, SolverSettings
 from .simulator import Simulator, StepStats
 from .state import State
 
-__all__ = ["Material", "Ground", "SolverSettings", "Model", "Pin", "State", "Simulator", "StepStats"]
+__all__ = ["Material", "Ground", "Collider", "SolverSettings", "Model", "Pin", "State", "Simulator", "StepStats"]

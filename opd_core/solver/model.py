@@ -90,8 +90,9 @@ class Model:
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
-        ``pins``: {object index: indices | (indices, target) | :class:`Pin`}. ``colliders``
-        (static meshes) are not supported yet: pass None or an empty sequence.
+        ``pins``: {object index: indices | (indices, target) | :class:`Pin`}. ``colliders``:
+        static world-space meshes (:class:`~.colliders.Collider`, or objects with ``vertices``,
+        ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -111,8 +112,9 @@ class Model:
                 f"Model.build: {len(materials)} materials for {len(graphs)} graphs; give one "
                 f"Material per graph"
             )
-        if colliders:
-            raise InputError("Model.build: static mesh colliders are not supported yet; use the ground")
+        from .colliders import as_collider
+
+        colliders = [as_collider(c, k) for k, c in enumerate(colliders or [])]
         settings = settings or SolverSettings()
         self = cls()
         self.settings = settings
@@ -247,11 +249,21 @@ class Model:
         self.uses_damping = bool(np.any(self.body_damping[soft_bodies] > 0.0))
         self.uses_pins = bool(pinned.any())
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
-        self.uses_friction = (self.uses_ground and (mus > 0 or ground.static_friction > 0
-                                                    or ground.dynamic_friction > 0)) or (
-            self.uses_pairs and mus > 0)
         self.max_radius = float(radii.max())
         self.bound_s = radii.max(axis=1)
+        # ---- static mesh colliders: triangles binned once in a grid of the particles' size
+        self.colliders = colliders
+        self.uses_colliders = bool(colliders)
+        self.collider_grid = None
+        col_mus = 0.0
+        if self.uses_colliders:
+            from .colliders import build_triangle_grid
+
+            self.collider_grid = build_triangle_grid(colliders, float(self.bound_s.max()))
+            col_mus = max(c.static_friction + c.dynamic_friction for c in colliders)
+        self.uses_friction = (self.uses_ground and (mus > 0 or ground.static_friction > 0
+                                                    or ground.dynamic_friction > 0)) or (
+            self.uses_pairs and mus > 0) or (self.uses_colliders and (mus > 0 or col_mus > 0))
         self.soft_s = ~self.rigid_s
         body_inv_mass = 1.0 / self.body_mass
         self.contact_w_s = np.where(pinned, 0.0, np.where(self.rigid_s, body_inv_mass[body], 1.0 / m))
@@ -279,6 +291,7 @@ class Model:
             "soft_shape_matching": self.uses_soft,
             "rigid_fit": self.uses_rigid,
             "ground": self.uses_ground,
+            "colliders": self.uses_colliders,
             "inter_body_contacts": self.uses_inter_body,
             "self_contacts": self.uses_self_collision,
             "friction": self.uses_friction,

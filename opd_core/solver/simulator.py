@@ -10,11 +10,13 @@ One substep of length h:
 1. predict: v += h g, p = x + h v + the centripetal term of the body's spin, q_p = exp(ω h) q
    (|ω|h clamped); pins to their targets;
 2. contacts of the substep: support shape matrices, spatial hash + narrow phase (speculative);
+   each particle's contact plane on the static mesh colliders (:mod:`.colliders`);
 3. ``iterations`` times: soft shape matching (local clusters and the whole-body fit → gathered
-   XPBD goals), ground contacts and friction, pair contacts and friction, then the rigid fit of
-   every rigid body (which takes its contact corrections in as a rigid-body response);
-4. v = (p − x)/h, ω from the shortest arc, x = p; ground restitution at velocity level (rigid
-   bodies refit their velocity); PBD damping of non-rigid motion;
+   XPBD goals), ground and collider contacts and friction, pair contacts and friction, then
+   the rigid fit of every rigid body (which takes its contact corrections in as a rigid-body
+   response);
+4. v = (p − x)/h, ω from the shortest arc, x = p; ground and collider restitution at velocity
+   level (rigid bodies refit their velocity); PBD damping of non-rigid motion;
 5. stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
    :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
 """
@@ -30,6 +32,7 @@ import numpy as np
 
 from ..errors import StabilityError
 from ..quaternion import quat_conjugate_np, quat_multiply_np
+from . import colliders as CO
 from . import contacts as C
 from . import integrate as I
 from . import shape_matching as SM
@@ -101,12 +104,14 @@ class Simulator:
         self.dp = z((n, 3))
         self.moments = z((n, 9)) if model.uses_soft else z((0, 9))
         self.depth_ground, self.depth_pairs = z(n), z(n)
+        self.depth_colliders = z(n)
         self.residual = z(n)
         if model.uses_soft:
             self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
             self.lam = z((n, 3))
             self.body_soft = ~model.body_rigid
-        if model.uses_ground or model.uses_pairs or self.uses_damping or model.uses_soft:
+        if (model.uses_ground or model.uses_pairs or model.uses_colliders or self.uses_damping
+                or model.uses_soft):
             self.shape = z((n, 6))
         # per body: rotate in the prediction (see integrate.predict) about centre at spin
         self.spin_on = ~model.body_pinned
@@ -139,8 +144,13 @@ class Simulator:
             self.damp_sums = z((model.chunk_start.shape[0], 16))
             self.body_motion = z((nb, 9))
             self.damp_active = self.damping_factor > 0.0
+        if model.uses_colliders:
+            self.collider_plane = z((n, 4))
+            self.collider_mu = z((n, 2))
+            self.collider_margin = 0.1 * float(model.bound_s.mean())
         if model.uses_ground:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
+        if model.uses_ground or model.uses_colliders:
             self.v_pre = z((n, 3))
             self.rest_flag = np.zeros(n, dtype=np.bool_)
             self.rest_speed = 2.0 * float(np.linalg.norm(g)) * self.h
@@ -201,7 +211,8 @@ class Simulator:
         stats.max_speed = math.sqrt(vmax2)
         stats.kinetic_energy = kinetic
         stats.potential_energy = potential
-        stats.max_penetration = float(max(self.depth_ground.max(), self.depth_pairs.max()))
+        stats.max_penetration = float(max(self.depth_ground.max(), self.depth_pairs.max(),
+                                          self.depth_colliders.max()))
         if model.uses_soft:
             r = self.residual[model.soft_s]
             stats.shape_residual = float(np.sqrt(np.mean(r * r)))
@@ -215,6 +226,7 @@ class Simulator:
                        self.x, self.v, self.q, self.omega)
         self.depth_ground[:] = 0.0
         self.depth_pairs[:] = 0.0
+        self.depth_colliders[:] = 0.0
         if model.body_count:
             # body pose T = mass centre (the image of the rest mass centre); the rotation is
             # warm-started from the predicted orientations in every substep
@@ -235,7 +247,7 @@ class Simulator:
         model, s, h = self.model, self.settings, self.h
         gx, gy, gz = s.gravity
         x, v, q, omega, p, qp = self.x, self.v, self.q, self.omega, self.p, self.qp
-        contacts = model.uses_ground or model.uses_pairs
+        contacts = model.uses_ground or model.uses_pairs or model.uses_colliders
         if contacts or self.uses_damping or model.uses_soft:
             I.shape_matrices(q, model.radii_s, self.shape)
         self._body_spin()
@@ -248,6 +260,12 @@ class Simulator:
         lost = 0
         if model.uses_pairs:
             lost = self._find_pairs()
+        if model.uses_colliders:
+            grid = model.collider_grid
+            CO.collider_planes(x, p, model.inv_m_s, model.bound_s, self.collider_margin,
+                               grid["tris"], grid["normals"], grid["mu_s"], grid["mu_k"],
+                               grid["inv_cell"], grid["mask"], grid["starts"], grid["entries"],
+                               self.collider_plane, self.collider_mu)
         if model.uses_soft:
             self.lam[:] = 0.0
         if model.body_count:
@@ -287,6 +305,13 @@ class Simulator:
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
+            if model.uses_colliders:
+                CO.collider_contacts(p, self.shape, model.inv_m_s, model.soft_s,
+                                     self.collider_plane, self.dp, self.depth_colliders)
+                if model.uses_friction:
+                    CO.collider_friction(p, x, self.dp, model.soft_s, self.depth_colliders,
+                                         model.mu_s_s, model.mu_k_s, self.collider_plane,
+                                         self.collider_mu)
             if model.uses_pairs:
                 C.pair_contacts(p, x, self.dp, self.cand_j, self.cand_n, self.cand_h,
                                 self.cand_count, model.contact_w_s, model.body_s, model.bounce_s,
@@ -300,10 +325,10 @@ class Simulator:
                 self._rigid_fit(p)
                 SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.rigid_s, self.body_centre, self.body_quat)
-        if model.uses_ground:
+        if model.uses_ground or model.uses_colliders:
             self.v_pre[:] = v
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
-        if model.uses_ground:
+        if model.uses_ground or model.uses_colliders:
             self._ground_restitution()
         if self.uses_damping:
             I.damping_chunk_sums(x, v, omega, model.m_s, self.shape,
@@ -334,10 +359,16 @@ class Simulator:
     def _ground_restitution(self) -> None:
         """Velocity-level restitution of ground contacts; rigid bodies refit their velocity."""
         model = self.model
-        nx, ny, nz = self.ground_n
         flag = self.rest_flag
-        C.ground_restitution(self.v, self.v_pre, self.depth_ground, model.bounce_s, nx, ny, nz,
-                             model.ground.bounce, self.rest_speed, flag)
+        if model.uses_ground:
+            nx, ny, nz = self.ground_n
+            C.ground_restitution(self.v, self.v_pre, self.depth_ground, model.bounce_s, nx, ny, nz,
+                                 model.ground.bounce, self.rest_speed, flag)
+        else:
+            flag[:] = False
+        if model.uses_colliders:
+            CO.collider_restitution(self.v, self.v_pre, self.depth_colliders, model.bounce_s,
+                                    self.collider_plane, self.rest_speed, flag)
         if not model.uses_rigid:
             return
         hit = np.logical_or.reduceat(flag, model.body_ptr_s[:-1]) & model.body_rigid

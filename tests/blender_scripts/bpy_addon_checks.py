@@ -382,7 +382,7 @@ def _several() -> str:
         scene.frame_start, scene.frame_end = 1, 24
 
 
-@check("collider_bakes_or_is_reported_without_changes")
+@check("collider_bakes_and_is_left_untouched")
 def _collider() -> str:
     scene.frame_start, scene.frame_end = 1, 6
     ball = bpy.data.objects["BallA"]
@@ -391,20 +391,12 @@ def _collider() -> str:
     box.name = "Box"
     box.scale = (1.0, 1.0, 0.2)
     box.opd.role = "COLLIDER"
-    before = [kb.name for kb in ball.data.shape_keys.key_blocks]
-    before_data = convert.get_positions(ball.data.shape_keys.key_blocks[-1].data, len(ball.data.vertices)).copy()
+    box_vertices = convert.get_positions(box.data.vertices, len(box.data.vertices)).copy()
     try:
-        try:
-            status = bpy.ops.opd.bake(objects="BallA")
-        except RuntimeError as exc:  # the core cannot simulate mesh colliders yet: a report, nothing written
-            message = str(exc)
-            assert "collider" in message, message
-            assert [kb.name for kb in ball.data.shape_keys.key_blocks] == before
-            assert np.array_equal(convert.get_positions(ball.data.shape_keys.key_blocks[-1].data,
-                                                        len(ball.data.vertices)), before_data)
-            return f"reported: {message.strip()}"
+        status = bpy.ops.opd.bake(objects="BallA")
         assert status == {"FINISHED"}, status
         assert box.data.shape_keys is None and len(box.modifiers) == 0, "the collider was changed"
+        assert np.array_equal(convert.get_positions(box.data.vertices, len(box.data.vertices)), box_vertices)
         return "baked with the collider"
     finally:
         box.opd.role = "NONE"

@@ -1,0 +1,334 @@
+"""Static triangle-mesh colliders: the ground contact generalised to one plane per particle.
+
+:class:`Collider` is a world-space triangle mesh with Coulomb friction. :meth:`Model.build`
+concatenates the triangles of all colliders and bins them, once, into a uniform grid hashed like
+the particle grid (:func:`build_triangle_grid`); the cell is twice the widest particle's bounding
+radius (grown if a mesh is huge compared with the particles), so nothing is an absolute length.
+
+Each substep, :func:`collider_planes` gives every particle (gather: it writes only its own row)
+the closest point c on the triangles in the cells within its bounding radius plus its motion of
+the substep, |p − x|, around its start position x. When |x − c| is within that reach, the
+particle gets the contact plane n = normalize(x − c) — the face normal where x lies on or behind
+the face, so a closed mesh pushes a particle that got inside back out through its nearest face —
+at height n·c. The iterations then run the ground's math on that plane
+(:func:`collider_contacts`, :func:`collider_friction`: ellipsoid support distance
+√(nᵀ R D² Rᵀ n), push-out, Coulomb friction with the collider's friction averaged with the
+material's) and the velocity pass does the ground's restitution (:func:`collider_restitution`;
+colliders have no bounce of their own, so e is half the material's). The plane is fixed at x
+for the substep, so, as with the ground, the centre cannot cross the surface within a substep at
+any speed (speculative contact). A particle touches one collider face at a time (its nearest).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..jit import kernel, parallel_kernel, prange
+from .linalg import support
+
+#: Cell-triangle entries above which the triangle grid's cell is doubled (memory bound).
+MAX_GRID_ENTRIES = 1 << 22
+
+
+@dataclass(frozen=True, eq=False)
+class Collider:
+    """A static world-space triangle mesh: ``vertices`` (V, 3), ``faces`` (F, 3) indices."""
+
+    vertices: Any
+    faces: Any
+    static_friction: float = 0.5
+    dynamic_friction: float = 0.4
+
+    def __post_init__(self) -> None:
+        try:
+            v = np.array(self.vertices, dtype=np.float64)
+            f = np.array(self.faces)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"Collider: vertices/faces are not numeric arrays ({exc})") from None
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
+            raise InputError(f"Collider: vertices must be a (V, 3) array with V >= 3, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise InputError("Collider: vertices contain NaN or Inf")
+        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 1:
+            raise InputError(f"Collider: faces must be a (F, 3) index array with F >= 1, got shape {f.shape}")
+        if f.dtype.kind not in "iu":
+            if f.dtype.kind == "f" and np.all(f == np.round(f)):
+                f = f.astype(np.int64)
+            else:
+                raise InputError("Collider: faces must be integer vertex indices")
+        f = f.astype(np.int64)
+        if f.min() < 0 or f.max() >= v.shape[0]:
+            raise InputError(f"Collider: face index outside 0..{v.shape[0] - 1}")
+        for name in ("static_friction", "dynamic_friction"):
+            val = getattr(self, name)
+            try:
+                val = float(val)
+            except (TypeError, ValueError):
+                raise InputError(f"Collider: {name} must be a number, got {val!r}") from None
+            if not (math.isfinite(val) and val >= 0.0):
+                raise InputError(f"Collider: {name} must be finite and >= 0, got {val!r}")
+            object.__setattr__(self, name, val)
+        v.setflags(write=False)
+        f.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+
+
+def as_collider(c: Any, k: int) -> Collider:
+    """A :class:`Collider` from one (a ColliderSpec is moved to world space by its matrix)."""
+    if isinstance(c, Collider):
+        return c
+    if not (hasattr(c, "vertices") and hasattr(c, "faces")):
+        raise InputError(f"Model.build: collider {k} is a {type(c).__name__}, not a Collider")
+    v = np.asarray(c.vertices, dtype=np.float64)
+    mw = getattr(c, "matrix_world", None)
+    if mw is not None:
+        mw = np.asarray(mw, dtype=np.float64)
+        if mw.shape == (4, 4) and not np.array_equal(mw, np.eye(4)) and v.ndim == 2 and v.shape[1] == 3:
+            v = v @ mw[:3, :3].T + mw[:3, 3]
+    return Collider(v, c.faces, getattr(c, "static_friction", 0.5), getattr(c, "dynamic_friction", 0.4))
+
+
+def _hash_np(c: np.ndarray, mask: int) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        h = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791)
+    return h & mask
+
+
+def build_triangle_grid(colliders: Sequence[Collider], bound: float) -> dict:
+    """Triangles (T, 9), per-triangle friction, unit normals, and the hashed uniform grid."""
+    tris = np.concatenate([c.vertices[c.faces].reshape(-1, 9) for c in colliders])
+    mu_s = np.concatenate([np.full(c.faces.shape[0], c.static_friction) for c in colliders])
+    mu_k = np.concatenate([np.full(c.faces.shape[0], c.dynamic_friction) for c in colliders])
+    a, b, cc = tris[:, 0:3], tris[:, 3:6], tris[:, 6:9]
+    nrm = np.cross(b - a, cc - a)
+    length = np.linalg.norm(nrm, axis=1)
+    nrm = np.where(length[:, None] > 0, nrm / np.where(length > 0, length, 1.0)[:, None], 0.0)
+    lo = np.minimum(np.minimum(a, b), cc)
+    hi = np.maximum(np.maximum(a, b), cc)
+    cell = 2.0 * bound
+    if not cell > 0.0:
+        cell = float(np.max(hi - lo)) or 1.0
+    while True:
+        clo = np.floor(lo / cell).astype(np.int64)
+        chi = np.floor(hi / cell).astype(np.int64)
+        ext = chi - clo + 1
+        cnt = ext.prod(axis=1)
+        total = int(cnt.sum())
+        if total <= max(MAX_GRID_ENTRIES, 8 * tris.shape[0]):
+            break
+        cell *= 2.0
+    tri_id = np.repeat(np.arange(tris.shape[0], dtype=np.int64), cnt)
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    local = np.arange(total, dtype=np.int64) - np.repeat(first, cnt)
+    e = ext[tri_id]
+    cells = clo[tri_id] + np.stack([local % e[:, 0], (local // e[:, 0]) % e[:, 1],
+                                    local // (e[:, 0] * e[:, 1])], axis=1)
+    table = 1 << max(4, int(math.ceil(math.log2(2 * total))))
+    mask = table - 1
+    keys = _hash_np(cells, mask)
+    order = np.argsort(keys, kind="stable")
+    starts = np.zeros(table + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys, minlength=table), out=starts[1:])
+    return {
+        "tris": np.ascontiguousarray(tris), "normals": np.ascontiguousarray(nrm),
+        "mu_s": mu_s, "mu_k": mu_k, "inv_cell": 1.0 / cell, "mask": mask,
+        "starts": starts, "entries": np.ascontiguousarray(tri_id[order]),
+    }
+
+
+@kernel
+def closest_on_triangle(px, py, pz, t, k):
+    """Closest point to p on triangle k of t (T, 9) (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ax, ay, az = t[k, 0], t[k, 1], t[k, 2]
+    abx, aby, abz = t[k, 3] - ax, t[k, 4] - ay, t[k, 5] - az
+    acx, acy, acz = t[k, 6] - ax, t[k, 7] - ay, t[k, 8] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx, bpy, bpz = px - t[k, 3], py - t[k, 4], pz - t[k, 5]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return t[k, 3], t[k, 4], t[k, 5]
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        w = d1 / (d1 - d3)
+        return ax + w * abx, ay + w * aby, az + w * abz
+    cpx, cpy, cpz = px - t[k, 6], py - t[k, 7], pz - t[k, 8]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return t[k, 6], t[k, 7], t[k, 8]
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return ax + w * acx, ay + w * acy, az + w * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return (t[k, 3] + w * (t[k, 6] - t[k, 3]), t[k, 4] + w * (t[k, 7] - t[k, 4]),
+                t[k, 5] + w * (t[k, 8] - t[k, 5]))
+    den = va + vb + vc
+    if not den > 0.0:  # degenerate triangle: its first vertex
+        return ax, ay, az
+    v = vb / den
+    w = vc / den
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+@kernel
+def _tcell(coordinate, inv_cell):
+    c = coordinate * inv_cell
+    if not (abs(c) < 1.0e15):
+        return 0
+    return int(math.floor(c))
+
+
+@parallel_kernel
+def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_k, inv_cell, mask,
+                    starts, entries, plane, mu):
+    """Contact plane of each particle: ``plane[i]`` = (nx, ny, nz, height), height NaN if none;
+    ``mu[i]`` = (static, dynamic) friction of the collider touched."""
+    n = x.shape[0]
+    for i in prange(n):
+        plane[i, 3] = math.nan
+        if inv_m[i] == 0.0:
+            continue
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        mx, my, mz = p[i, 0] - xi0, p[i, 1] - xi1, p[i, 2] - xi2
+        reach = bound[i] + math.sqrt(mx * mx + my * my + mz * mz) + margin
+        if not math.isfinite(reach + xi0 + xi1 + xi2):
+            continue
+        lo0, hi0 = _tcell(xi0 - reach, inv_cell), _tcell(xi0 + reach, inv_cell)
+        lo1, hi1 = _tcell(xi1 - reach, inv_cell), _tcell(xi1 + reach, inv_cell)
+        lo2, hi2 = _tcell(xi2 - reach, inv_cell), _tcell(xi2 + reach, inv_cell)
+        best = reach * reach
+        found = -1
+        bx, by, bz = 0.0, 0.0, 0.0
+        for c0 in range(lo0, hi0 + 1):
+            for c1 in range(lo1, hi1 + 1):
+                for c2 in range(lo2, hi2 + 1):
+                    key = ((c0 * 73856093) ^ (c1 * 19349663) ^ (c2 * 83492791)) & mask
+                    for e in range(starts[key], starts[key + 1]):
+                        k = entries[e]
+                        cx, cy, cz = closest_on_triangle(xi0, xi1, xi2, tris, k)
+                        d2 = (xi0 - cx) ** 2 + (xi1 - cy) ** 2 + (xi2 - cz) ** 2
+                        if d2 < best or (d2 == best and found >= 0 and k < found):
+                            best = d2
+                            found = k
+                            bx, by, bz = cx, cy, cz
+        if found < 0:
+            continue
+        dx, dy, dz = xi0 - bx, xi1 - by, xi2 - bz
+        fx, fy, fz = normals[found, 0], normals[found, 1], normals[found, 2]
+        dl = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dn = dx * fx + dy * fy + dz * fz
+        # on the face, or behind its interior (x − c along the normal): the face normal
+        if not dl > 0.0 or (dn <= 0.0 and dl * dl - dn * dn <= 1.0e-12 * dl * dl):
+            nx, ny, nz = fx, fy, fz
+            if nx == 0.0 and ny == 0.0 and nz == 0.0:
+                continue
+        else:
+            nx, ny, nz = dx / dl, dy / dl, dz / dl
+        plane[i, 0] = nx
+        plane[i, 1] = ny
+        plane[i, 2] = nz
+        plane[i, 3] = nx * bx + ny * by + nz * bz
+        mu[i, 0] = tri_mu_s[found]
+        mu[i, 1] = tri_mu_k[found]
+
+
+@parallel_kernel
+def collider_contacts(p, shape, inv_m, soft, plane, dp, depth):
+    """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
+    n = p.shape[0]
+    for i in prange(n):
+        depth[i] = 0.0
+        height = plane[i, 3]
+        if inv_m[i] == 0.0 or not math.isfinite(height):
+            continue
+        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+        sup = support(shape, i, nx, ny, nz)
+        d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
+        if d >= 0.0:
+            continue
+        pen = -d
+        depth[i] = pen
+        if soft[i]:
+            p[i, 0] += pen * nx
+            p[i, 1] += pen * ny
+            p[i, 2] += pen * nz
+        else:
+            dp[i, 0] += pen * nx
+            dp[i, 1] += pen * ny
+            dp[i, 2] += pen * nz
+
+
+@parallel_kernel
+def collider_friction(p, x, dp, soft, depth, mu_s, mu_k, plane, mu):
+    """:func:`.contacts.ground_friction` on each particle's collider plane."""
+    n = p.shape[0]
+    for i in prange(n):
+        pen = depth[i]
+        if pen == 0.0:
+            continue
+        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+        ddx = p[i, 0] - x[i, 0]
+        ddy = p[i, 1] - x[i, 1]
+        ddz = p[i, 2] - x[i, 2]
+        if not soft[i]:
+            ddx += dp[i, 0]
+            ddy += dp[i, 1]
+            ddz += dp[i, 2]
+        dn = ddx * nx + ddy * ny + ddz * nz
+        tx = ddx - dn * nx
+        ty = ddy - dn * ny
+        tz = ddz - dn * nz
+        t = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if t == 0.0:
+            continue
+        ms = 0.5 * (mu_s[i] + mu[i, 0])
+        mk = 0.5 * (mu_k[i] + mu[i, 1])
+        if t < ms * pen:
+            f = 1.0
+        else:
+            f = min(mk * pen / t, 1.0)
+        if soft[i]:
+            p[i, 0] -= f * tx
+            p[i, 1] -= f * ty
+            p[i, 2] -= f * tz
+        else:
+            dp[i, 0] -= f * tx
+            dp[i, 1] -= f * ty
+            dp[i, 2] -= f * tz
+
+
+@parallel_kernel
+def collider_restitution(v, v_pre, depth, bounce, plane, rest_speed, flag):
+    """:func:`.contacts.ground_restitution` on each particle's collider plane (no collider
+    bounce: e = bounce/2). Sets ``flag[i]`` for changed particles and leaves the others."""
+    n = v.shape[0]
+    for i in prange(n):
+        if depth[i] == 0.0:
+            continue
+        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+        vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
+        if not vpre < 0.0:
+            continue
+        e = 0.5 * bounce[i]
+        if -vpre <= rest_speed:
+            e = 0.0
+        vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
+        dv = -e * vpre - vn
+        v[i, 0] += dv * nx
+        v[i, 1] += dv * ny
+        v[i, 2] += dv * nz
+        flag[i] = True
