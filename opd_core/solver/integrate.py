@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from ..jit import checked_kernel, kernel, parallel_kernel, prange
-from .linalg import angular_velocity_from, quat_rotate_exact, shape_matrix, solve_sym3
+from .linalg import add_particle_momentum, angular_velocity_from, quat_rotate_exact, shape_matrix, solve_sym3
 
 
 @parallel_kernel
@@ -122,31 +122,7 @@ def damping_chunk_sums(x, v, omega, m, shape, chunk_start, chunk_end, chunk_body
         ref = body_ptr[b]
         for i in range(chunk_start[c], chunk_end[c]):
             mi = m[i]
-            rx = x[i, 0] - x[ref, 0]
-            ry = x[i, 1] - x[ref, 1]
-            rz = x[i, 2] - x[ref, 2]
-            out[c, 0] += mi
-            out[c, 1] += mi * rx
-            out[c, 2] += mi * ry
-            out[c, 3] += mi * rz
-            out[c, 4] += mi * v[i, 0]
-            out[c, 5] += mi * v[i, 1]
-            out[c, 6] += mi * v[i, 2]
-            e = 0.2 * mi
-            tr = shape[i, 0] + shape[i, 3] + shape[i, 5]
-            ox, oy, oz = omega[i, 0], omega[i, 1], omega[i, 2]
-            sx = e * ((tr - shape[i, 0]) * ox - shape[i, 1] * oy - shape[i, 2] * oz)
-            sy = e * (-shape[i, 1] * ox + (tr - shape[i, 3]) * oy - shape[i, 4] * oz)
-            sz = e * (-shape[i, 2] * ox - shape[i, 4] * oy + (tr - shape[i, 5]) * oz)
-            out[c, 7] += mi * (ry * v[i, 2] - rz * v[i, 1]) + sx
-            out[c, 8] += mi * (rz * v[i, 0] - rx * v[i, 2]) + sy
-            out[c, 9] += mi * (rx * v[i, 1] - ry * v[i, 0]) + sz
-            out[c, 10] += mi * rx * rx + e * shape[i, 0]
-            out[c, 11] += mi * rx * ry + e * shape[i, 1]
-            out[c, 12] += mi * rx * rz + e * shape[i, 2]
-            out[c, 13] += mi * ry * ry + e * shape[i, 3]
-            out[c, 14] += mi * ry * rz + e * shape[i, 4]
-            out[c, 15] += mi * rz * rz + e * shape[i, 5]
+            add_particle_momentum(out, c, i, ref, mi, x, v, omega, shape)
 
 
 @kernel

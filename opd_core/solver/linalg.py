@@ -164,3 +164,36 @@ def solve_sym3(m00, m01, m02, m11, m12, m22, bx, by, bz):
         (c01 * bx + c11 * by + c12 * bz) * inv,
         (c02 * bx + c12 * by + c22 * bz) * inv,
     )
+
+
+@kernel
+def add_particle_momentum(out, c, i, ref, mi, x, v, omega, shape):
+    """Add particle i (weight ``mi``) to the body-momentum sums ``out[c]`` (16 values): Σm, Σm r,
+    Σm v, Σ(m r×v + I_i ω_i), Σm r rᵀ + m/5·M_i, with r = x_i − x_ref and the particle's own
+    spin I_i ω_i (I_i = m/5 (tr M_i − M_i), M_i = R diag(a², b², c²) Rᵀ as ``shape[i]``'s 6
+    upper-triangle entries). Shared by the damping and the rigid velocity fit."""
+    rx = x[i, 0] - x[ref, 0]
+    ry = x[i, 1] - x[ref, 1]
+    rz = x[i, 2] - x[ref, 2]
+    out[c, 0] += mi
+    out[c, 1] += mi * rx
+    out[c, 2] += mi * ry
+    out[c, 3] += mi * rz
+    out[c, 4] += mi * v[i, 0]
+    out[c, 5] += mi * v[i, 1]
+    out[c, 6] += mi * v[i, 2]
+    e = 0.2 * mi
+    tr = shape[i, 0] + shape[i, 3] + shape[i, 5]
+    ox, oy, oz = omega[i, 0], omega[i, 1], omega[i, 2]
+    sx = e * ((tr - shape[i, 0]) * ox - shape[i, 1] * oy - shape[i, 2] * oz)
+    sy = e * (-shape[i, 1] * ox + (tr - shape[i, 3]) * oy - shape[i, 4] * oz)
+    sz = e * (-shape[i, 2] * ox - shape[i, 4] * oy + (tr - shape[i, 5]) * oz)
+    out[c, 7] += mi * (ry * v[i, 2] - rz * v[i, 1]) + sx
+    out[c, 8] += mi * (rz * v[i, 0] - rx * v[i, 2]) + sy
+    out[c, 9] += mi * (rx * v[i, 1] - ry * v[i, 0]) + sz
+    out[c, 10] += mi * rx * rx + e * shape[i, 0]
+    out[c, 11] += mi * rx * ry + e * shape[i, 1]
+    out[c, 12] += mi * rx * rz + e * shape[i, 2]
+    out[c, 13] += mi * ry * ry + e * shape[i, 3]
+    out[c, 14] += mi * ry * rz + e * shape[i, 4]
+    out[c, 15] += mi * rz * rz + e * shape[i, 5]
