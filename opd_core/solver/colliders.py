@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import support
+from .contacts import plane_friction, plane_push, plane_restitution
 
 #: Cell-triangle entries above which the triangle grid's cell is doubled (memory bound).
 MAX_GRID_ENTRIES = 1 << 22
@@ -255,21 +255,7 @@ def collider_contacts(p, shape, inv_m, soft, plane, dp, depth):
         height = plane[i, 3]
         if inv_m[i] == 0.0 or not math.isfinite(height):
             continue
-        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-        sup = support(shape, i, nx, ny, nz)
-        d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
-        if d >= 0.0:
-            continue
-        pen = -d
-        depth[i] = pen
-        if soft[i]:
-            p[i, 0] += pen * nx
-            p[i, 1] += pen * ny
-            p[i, 2] += pen * nz
-        else:
-            dp[i, 0] += pen * nx
-            dp[i, 1] += pen * ny
-            dp[i, 2] += pen * nz
+        depth[i] = plane_push(p, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2], height)
 
 
 @parallel_kernel
@@ -280,35 +266,8 @@ def collider_friction(p, x, dp, soft, depth, mu_s, mu_k, plane, mu):
         pen = depth[i]
         if pen == 0.0:
             continue
-        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-        ddx = p[i, 0] - x[i, 0]
-        ddy = p[i, 1] - x[i, 1]
-        ddz = p[i, 2] - x[i, 2]
-        if not soft[i]:
-            ddx += dp[i, 0]
-            ddy += dp[i, 1]
-            ddz += dp[i, 2]
-        dn = ddx * nx + ddy * ny + ddz * nz
-        tx = ddx - dn * nx
-        ty = ddy - dn * ny
-        tz = ddz - dn * nz
-        t = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if t == 0.0:
-            continue
-        ms = 0.5 * (mu_s[i] + mu[i, 0])
-        mk = 0.5 * (mu_k[i] + mu[i, 1])
-        if t < ms * pen:
-            f = 1.0
-        else:
-            f = min(mk * pen / t, 1.0)
-        if soft[i]:
-            p[i, 0] -= f * tx
-            p[i, 1] -= f * ty
-            p[i, 2] -= f * tz
-        else:
-            dp[i, 0] -= f * tx
-            dp[i, 1] -= f * ty
-            dp[i, 2] -= f * tz
+        plane_friction(p, x, dp, soft, i, pen, plane[i, 0], plane[i, 1], plane[i, 2],
+                       0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1]))
 
 
 @parallel_kernel
@@ -319,16 +278,5 @@ def collider_restitution(v, v_pre, depth, bounce, plane, rest_speed, flag):
     for i in prange(n):
         if depth[i] == 0.0:
             continue
-        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-        vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
-        if not vpre < 0.0:
-            continue
-        e = 0.5 * bounce[i]
-        if -vpre <= rest_speed:
-            e = 0.0
-        vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
-        dv = -e * vpre - vn
-        v[i, 0] += dv * nx
-        v[i, 1] += dv * ny
-        v[i, 2] += dv * nz
-        flag[i] = True
+        if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i], rest_speed):
+            flag[i] = True

@@ -57,21 +57,7 @@ def ground_contacts(p, x, shape, inv_m, soft, bounce, nx, ny, nz, height, ground
         depth[i] = 0.0
         if inv_m[i] == 0.0:
             continue
-        sup = support(shape, i, nx, ny, nz)
-        d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
-        if d >= 0.0:
-            continue
-        pen = -d
-        depth[i] = pen
-        push = pen
-        if soft[i]:
-            p[i, 0] += push * nx
-            p[i, 1] += push * ny
-            p[i, 2] += push * nz
-        else:
-            dp[i, 0] += push * nx
-            dp[i, 1] += push * ny
-            dp[i, 2] += push * nz
+        depth[i] = plane_push(p, dp, shape, soft, i, nx, ny, nz, height)
 
 
 @parallel_kernel
@@ -88,18 +74,8 @@ def ground_restitution(v, v_pre, depth, bounce, nx, ny, nz, ground_bounce, rest_
         flag[i] = False
         if depth[i] == 0.0:
             continue
-        vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
-        if not vpre < 0.0:
-            continue
-        e = 0.5 * (bounce[i] + ground_bounce)
-        if -vpre <= rest_speed:
-            e = 0.0
-        vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
-        dv = -e * vpre - vn
-        v[i, 0] += dv * nx
-        v[i, 1] += dv * ny
-        v[i, 2] += dv * nz
-        flag[i] = True
+        if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed):
+            flag[i] = True
 
 
 @parallel_kernel
@@ -110,34 +86,79 @@ def ground_friction(p, x, dp, soft, depth, mu_s, mu_k, nx, ny, nz, ground_mu_s, 
         pen = depth[i]
         if pen == 0.0:
             continue
-        ddx = p[i, 0] - x[i, 0]
-        ddy = p[i, 1] - x[i, 1]
-        ddz = p[i, 2] - x[i, 2]
-        if not soft[i]:
-            ddx += dp[i, 0]
-            ddy += dp[i, 1]
-            ddz += dp[i, 2]
-        dn = ddx * nx + ddy * ny + ddz * nz
-        tx = ddx - dn * nx
-        ty = ddy - dn * ny
-        tz = ddz - dn * nz
-        t = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if t == 0.0:
-            continue
-        ms = 0.5 * (mu_s[i] + ground_mu_s)
-        mk = 0.5 * (mu_k[i] + ground_mu_k)
-        if t < ms * pen:
-            f = 1.0
-        else:
-            f = min(mk * pen / t, 1.0)
-        if soft[i]:
-            p[i, 0] -= f * tx
-            p[i, 1] -= f * ty
-            p[i, 2] -= f * tz
-        else:
-            dp[i, 0] -= f * tx
-            dp[i, 1] -= f * ty
-            dp[i, 2] -= f * tz
+        plane_friction(p, x, dp, soft, i, pen, nx, ny, nz, 0.5 * (mu_s[i] + ground_mu_s),
+                       0.5 * (mu_k[i] + ground_mu_k))
+
+
+# ------------------------------------------------------------------ one particle against one plane
+# Shared by the ground (one plane for all) and the mesh colliders (a plane per particle).
+@kernel
+def plane_push(p, dp, shape, soft, i, nx, ny, nz, height):
+    """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
+    particles move in place, rigid ones into ``dp`` (for the fit). Returns the depth (0 if clear)."""
+    sup = support(shape, i, nx, ny, nz)
+    d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
+    if d >= 0.0:
+        return 0.0
+    pen = -d
+    if soft[i]:
+        p[i, 0] += pen * nx
+        p[i, 1] += pen * ny
+        p[i, 2] += pen * nz
+    else:
+        dp[i, 0] += pen * nx
+        dp[i, 1] += pen * ny
+        dp[i, 2] += pen * nz
+    return pen
+
+
+@kernel
+def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed):
+    """Set particle i's normal velocity to −e × its approach speed before the solve (0 below
+    ``rest_speed``); returns False (and changes nothing) when it was not approaching."""
+    vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
+    if not vpre < 0.0:
+        return False
+    if -vpre <= rest_speed:
+        e = 0.0
+    vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
+    dv = -e * vpre - vn
+    v[i, 0] += dv * nx
+    v[i, 1] += dv * ny
+    v[i, 2] += dv * nz
+    return True
+
+
+@kernel
+def plane_friction(p, x, dp, soft, i, pen, nx, ny, nz, ms, mk):
+    """Position-level Coulomb friction of particle i at depth ``pen`` on a plane of normal n:
+    the tangential motion this substep is undone if below ms·pen (static), else cut by mk·pen."""
+    ddx = p[i, 0] - x[i, 0]
+    ddy = p[i, 1] - x[i, 1]
+    ddz = p[i, 2] - x[i, 2]
+    if not soft[i]:
+        ddx += dp[i, 0]
+        ddy += dp[i, 1]
+        ddz += dp[i, 2]
+    dn = ddx * nx + ddy * ny + ddz * nz
+    tx = ddx - dn * nx
+    ty = ddy - dn * ny
+    tz = ddz - dn * nz
+    t = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if t == 0.0:
+        return
+    if t < ms * pen:
+        f = 1.0
+    else:
+        f = min(mk * pen / t, 1.0)
+    if soft[i]:
+        p[i, 0] -= f * tx
+        p[i, 1] -= f * ty
+        p[i, 2] -= f * tz
+    else:
+        dp[i, 0] -= f * tx
+        dp[i, 1] -= f * ty
+        dp[i, 2] -= f * tz
 
 
 @kernel
