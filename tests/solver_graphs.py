@@ -107,3 +107,17 @@ def voxel_bunny(target_particles, path="tests/data/bunny.ply", height=None):
     pts = lattice_points(*counts, spacing, lo)
     inside = mesh.contains(pts)
     return graph_from_points(pts[inside], spacing / 2)
+
+
+def moved(graph, offset=(0.0, 0.0, 0.0), rotation=None):
+    """Copy of ``graph`` rotated by the quaternion ``rotation`` about its centroid, then shifted."""
+    from opd_core.quaternion import quat_multiply_np, quat_to_matrix_np
+
+    x = graph.x
+    q = graph.q
+    if rotation is not None:
+        c = x.mean(0)
+        x = (x - c) @ quat_to_matrix_np(rotation).T + c
+        q = quat_multiply_np(np.broadcast_to(rotation, q.shape), q)
+    return ParticleGraph(x + np.asarray(offset), q, graph.radii, graph.m, graph.nbr_ptr,
+                         graph.nbr_idx, graph.body, graph.meta)

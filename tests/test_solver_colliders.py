@@ -12,24 +12,12 @@ import numpy as np
 import pytest
 
 import solver_graphs as G
+from solver_graphs import moved
 from opd_core.errors import InputError
-from opd_core.graph import ParticleGraph
-from opd_core.quaternion import quat_multiply_np, quat_to_matrix_np
 from opd_core.solver import Collider, Ground, Material, Model, SolverSettings, State, Simulator
 
 RIGID = Material(stiffness=1.0)
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def moved(graph, offset=(0.0, 0.0, 0.0), rotation=None):
-    x = graph.x
-    q = graph.q
-    if rotation is not None:
-        c = x.mean(0)
-        x = (x - c) @ quat_to_matrix_np(rotation).T + c
-        q = quat_multiply_np(np.broadcast_to(rotation, q.shape), q)
-    return ParticleGraph(x + np.asarray(offset), q, graph.radii, graph.m, graph.nbr_ptr,
-                         graph.nbr_idx, graph.body, graph.meta)
 
 
 def quad(half=1.0, height=0.0, rotation=None, **friction):
