@@ -59,7 +59,7 @@ class GalleryScene:
 SCENES: dict[str, GalleryScene] = {s.name: s for s in (
     GalleryScene("damping", "PBD 2007 damping: wobble removed, rigid motion kept", (
         Variant("damping 0", material={"damping": 0.0}),
-        Variant("damping 0.3", material={"damping": 0.3}),
+        Variant("damping 0.5", material={"damping": 0.5}),
     )),
     GalleryScene("generator", "generator at the seed's settings, dropped"),
     GalleryScene("stiffness", "stiffness 0.005 (left) and 1 (right)"),

@@ -69,8 +69,9 @@ class NaiveSolver:
         self.h = 1.0 / (settings.fps * settings.substeps)
         self.beta = np.array([compliance_ratio(k, self.h, t) for k, t in
                                 zip(model.stiffness_s, model.body_reference_step[model.body_s])])
-        self.damp = np.array([0.0 if r else damping_per_substep(d, self.h, t) for d, r, t in
-                              zip(model.body_damping, model.body_rigid, model.body_reference_step)])
+        self.damp = np.array([0.0 if r else damping_per_substep(d, self.h, t, k) for d, r, t, k in
+                              zip(model.body_damping, model.body_rigid, model.body_reference_step,
+                                  model.body_stiffness)])
         self.rest_threshold = 2.0 * np.linalg.norm(settings.gravity) * self.h**2
 
     # ---------------------------------------------------------------- pieces
@@ -107,14 +108,150 @@ class NaiveSolver:
             quat[b] = extract_rotation(a, quat[b], sweeps)
             centre[b] = t0 + (c - quat_to_matrix_np(quat[b]) @ cb)
 
-    def rigid_fit(self, p, qp, dp, centre, quat):
+    def rigid_fit(self, p, qp, dp, centre, quat, planes=None):
         md = self.model
         self.body_fit(p, dp, centre, quat, True)
+        if planes is not None:
+            self.rigid_planes(centre, quat, *planes)
         for i in range(md.particle_count):
             if md.rigid_s[i]:
                 b = md.body_s[i]
                 p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                 qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
+
+    # ------------------------------------------------ rigid bodies on the ground, at body level
+    def _ground_rows(self, i):
+        md, gr = self.model, self.model.ground
+        return (np.asarray(gr.normal), gr.height, 0.5 * (md.mu_s_s[i] + gr.static_friction),
+                0.5 * (md.mu_k_s[i] + gr.dynamic_friction), 0.5 * (md.bounce_s[i] + gr.bounce))
+
+    def _lever(self, b, i, centre, quat, shapes, nrm):
+        md = self.model
+        c = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
+        sup = support(shapes[i], nrm)
+        contact = c - shapes[i] @ nrm / sup
+        return contact - centre[b], nrm @ c - sup, c
+
+    def _inv_inertia(self, b, quat):
+        r = quat_to_matrix_np(quat[b])
+        return r @ self.model.body_inv_inertia[b] @ r.T
+
+    def _apply(self, b, centre, quat, impulse, moment, inv_i):
+        md = self.model
+        centre[b] += impulse / md.body_mass[b]
+        theta = inv_i @ moment
+        dq = quat_multiply_np(np.concatenate([[0.0], theta]), quat[b])
+        quat[b] = (quat[b] + 0.5 * dq) / np.linalg.norm(quat[b] + 0.5 * dq)
+
+    def rigid_planes(self, centre, quat, t0, q0, pre_v, pre_w, shapes, lam):
+        """Jacobi passes of normal and static-friction corrections (rigid_contacts)."""
+        from opd_core.solver.simulator import RIGID_POSITION_SWEEPS
+
+        md = self.model
+        rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
+        for b in range(md.body_count):
+            if not md.body_planar[b]:
+                continue
+            m = md.body_mass[b]
+            idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            for _sweep in range(RIGID_POSITION_SWEEPS):
+                inv_i = self._inv_inertia(b, quat)
+                found = []
+                for i in idx:
+                    nrm, height, _ms, _mk, _e = self._ground_rows(i)
+                    r, above, _c = self._lever(b, i, centre, quat, shapes, nrm)
+                    pen = height - above
+                    if pen > 0:
+                        k = np.cross(r, nrm)
+                        found.append((i, pen / (1.0 / m + k @ inv_i @ k), r, nrm))
+                if not found:
+                    continue
+                count = len(found)
+                impulse = sum(dl * nrm for _i, dl, _r, nrm in found)
+                moment = sum(np.cross(r, dl * nrm) for _i, dl, r, nrm in found)
+                self._apply(b, centre, quat, impulse / count, moment / count, inv_i)
+                for i, dl, _r, _n in found:
+                    lam[i] += dl / count
+                inv_i = self._inv_inertia(b, quat)
+                rot, rot0 = quat_to_matrix_np(quat[b]), quat_to_matrix_np(q0[b])
+                fric = []
+                for i in idx:
+                    nrm, _height, mu_s, _mk, _e = self._ground_rows(i)
+                    if not (lam[i] > 0 and mu_s > 0):
+                        continue
+                    r, _above, _c = self._lever(b, i, centre, quat, shapes, nrm)
+                    if nrm @ (pre_v[b] + np.cross(pre_w[b], r)) < -rest_speed:
+                        continue  # an impact: its friction is the velocity pass's
+                    disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
+                    tan = disp - (disp @ nrm) * nrm
+                    t = np.linalg.norm(tan)
+                    if t == 0:
+                        continue
+                    u = tan / t
+                    k = np.cross(r, u)
+                    dlt = t / (1.0 / m + k @ inv_i @ k)
+                    if dlt < mu_s * count * lam[i]:
+                        fric.append((-dlt * u, r))
+                if fric:
+                    self._apply(b, centre, quat, sum(f for f, _r in fric) / len(fric),
+                                sum(np.cross(r, f) for f, r in fric) / len(fric), inv_i)
+
+    def rigid_plane_velocities(self, x, v, omega, x0, centre, quat, t0, q0, pre_v, pre_w, shapes, lam):
+        """Sequential impulses: restitution and Coulomb friction of the ground contacts."""
+        from opd_core.solver.simulator import RIGID_VELOCITY_SWEEPS
+
+        md, h = self.model, self.h
+        rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * h
+        for b in range(md.body_count):
+            idx = [i for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]) if lam[i] > 0]
+            if not md.body_planar[b] or not idx:
+                continue
+            m = md.body_mass[b]
+            inv_i = self._inv_inertia(b, quat)
+            vel = (centre[b] - t0[b]) / h
+            dq = quat_multiply_np(quat[b], quat_conjugate_np(q0[b]))
+            if dq[0] < 0:
+                dq = -dq
+            sv = np.linalg.norm(dq[1:])
+            om = 2 * dq[1:] / h if sv < 1e-12 else dq[1:] / sv * 2 * np.arctan2(sv, dq[0]) / h
+            jn = {i: lam[i] / h for i in idx}
+            jt = {i: np.zeros(3) for i in idx}
+
+            def push(impulse, r):
+                nonlocal vel, om
+                vel = vel + impulse / m
+                om = om + inv_i @ np.cross(r, impulse)
+
+            def w_along(r, u):
+                k = np.cross(r, u)
+                return 1.0 / m + k @ inv_i @ k
+
+            for _sweep in range(RIGID_VELOCITY_SWEEPS):
+                for i in idx:
+                    nrm, _height, mu_s, mu_k, e = self._ground_rows(i)
+                    r, _above, c = self._lever(b, i, centre, quat, shapes, nrm)
+                    start = r + centre[b] - c + x0[i] - t0[b]
+                    un = nrm @ (pre_v[b] + np.cross(pre_w[b], start))
+                    target = un if un >= 0 else (0.0 if -un <= rest_speed else -e * un)
+                    vn = nrm @ (vel + np.cross(om, r))
+                    new = max(jn[i] + (target - vn) / w_along(r, nrm), 0.0)
+                    push((new - jn[i]) * nrm, r)
+                    jn[i] = new
+                    if not (mu_k > 0 or mu_s > 0):
+                        continue
+                    vc = vel + np.cross(om, r)
+                    tan = vc - (vc @ nrm) * nrm
+                    want = jt[i].copy()
+                    if np.linalg.norm(tan) > 0:
+                        u = tan / np.linalg.norm(tan)
+                        want = want - np.linalg.norm(tan) / w_along(r, u) * u
+                    if np.linalg.norm(want) > mu_s * jn[i]:
+                        want = want * (mu_k * jn[i] / np.linalg.norm(want))
+                    push(want - jt[i], r)
+                    jt[i] = want
+            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            v[sl] = vel + np.cross(om, x[sl] - centre[b])
+            omega[sl] = om
 
     def body_pose(self, x, q):
         md = self.model
@@ -166,6 +303,9 @@ class NaiveSolver:
         n = md.particle_count
         g = np.asarray(s.gravity)
         p, qp = x.copy(), q.copy()
+        x0, t0 = x.copy(), centre.copy()
+        q0 = np.array([quat_multiply_np(q[md.body_ptr_s[b]], quat_conjugate_np(md.q_rest_s[md.body_ptr_s[b]]))
+                       for b in range(md.body_count)])
         spin = {}
         for b in range(md.body_count):
             sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
@@ -201,6 +341,13 @@ class NaiveSolver:
             qp[i] = quat_multiply_np(quat_exp(omega[i], h), q[i])
             qp[i] /= np.linalg.norm(qp[i])
         shapes = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
+        planes = None
+        lam_g = np.zeros(n)
+        if md.uses_rigid_planes:
+            first = md.body_ptr_s[:-1]
+            pre_w = omega[first].copy()
+            pre_v = v[first] - np.cross(pre_w, x0[first] - t0)
+            planes = (t0, q0, pre_v, pre_w, shapes, lam_g)
         pairs = self.pairs(x, v, shapes) if md.uses_pairs else None
         lam = np.zeros((n, 3))
         for b in range(md.body_count):
@@ -246,7 +393,7 @@ class NaiveSolver:
                 gr = md.ground
                 nrm = np.asarray(gr.normal)
                 for i in range(n):
-                    if md.inv_m_s[i] == 0.0:
+                    if md.inv_m_s[i] == 0.0 or md.planar_s[i]:
                         continue
                     d = nrm @ p[i] - gr.height - support(shapes[i], nrm)
                     if d >= 0:
@@ -313,7 +460,7 @@ class NaiveSolver:
                     if md.soft_s[i]:
                         p[i] += add[i]
             if md.uses_rigid:
-                self.rigid_fit(p, qp, dp, centre, quat)
+                self.rigid_fit(p, qp, dp, centre, quat, planes)
         new_v = (p - x) / h
         new_omega = np.zeros((n, 3))
         for i in range(n):
@@ -327,6 +474,8 @@ class NaiveSolver:
         q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
         if md.uses_ground:
             self.restitution(x, v, v_pre, omega, depth)
+        if planes is not None:
+            self.rigid_plane_velocities(x, v, omega, x0, centre, quat, *planes)
         if np.any(self.damp > 0):
             for b in range(md.body_count):
                 k = self.damp[b]
@@ -334,9 +483,10 @@ class NaiveSolver:
                     continue
                 sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
                 m = md.m_s[sl]
-                c = (m[:, None] * x[sl]).sum(0) / m.sum()
+                xm = x[sl] - 0.5 * h * v[sl]  # the substep's midpoints
+                c = (m[:, None] * xm).sum(0) / m.sum()
                 vc = (m[:, None] * v[sl]).sum(0) / m.sum()
-                r = x[sl] - c
+                r = xm - c
                 ang = (m[:, None] * np.cross(r, v[sl])).sum(0)
                 for t, i in enumerate(range(sl.start, sl.stop)):  # the particles' own spin
                     sm = shape_matrix(self._damp_q[i], md.radii_s[i])
@@ -349,6 +499,7 @@ class NaiveSolver:
                     if md.inv_m_s[i] == 0:
                         continue
                     v[i] += k * (vc + np.cross(om, r[t]) - v[i])
+                    omega[i] += k * (om - omega[i])
 
     def restitution(self, x, v, v_pre, omega, depth):
         """Velocity-level ground restitution; rigid bodies refit their velocity to it."""

@@ -271,7 +271,7 @@ def test_bad_arguments(scene, tmp_path):
 
 # --------------------------------------------------------------------------- guard
 def test_stability_guard_keeps_the_frames_before_it(tmp_path):
-    scene = tiny_scene(frames=24, max_speed=1.0)  # falling passes 1 m/s after ~2.5 frames
+    scene = tiny_scene(frames=24, max_speed=0.8)  # falling passes 0.8 m/s after ~2 frames
     result = bake(scene, tmp_path)
     assert result.guard is not None
     assert 2 <= result.frames_done < 24

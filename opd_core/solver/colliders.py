@@ -247,13 +247,13 @@ def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_
 
 
 @parallel_kernel
-def collider_contacts(p, shape, inv_m, soft, plane, dp, depth):
+def collider_contacts(p, shape, inv_m, soft, skip, plane, dp, depth):
     """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
     n = p.shape[0]
     for i in prange(n):
         depth[i] = 0.0
         height = plane[i, 3]
-        if inv_m[i] == 0.0 or not math.isfinite(height):
+        if inv_m[i] == 0.0 or skip[i] or not math.isfinite(height):
             continue
         depth[i] = plane_push(p, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2], height)
 

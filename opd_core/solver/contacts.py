@@ -49,13 +49,13 @@ from .linalg import solve_sym3, support
 
 
 @parallel_kernel
-def ground_contacts(p, x, shape, inv_m, soft, bounce, nx, ny, nz, height, ground_bounce,
-                    rest_threshold, dp, depth):
-    """Push particles above the plane; soft ones in place, rigid ones into dp (for the fit)."""
+def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, dp, depth):
+    """Push particles above the plane; soft ones in place, those of pinned rigid bodies into dp
+    (for the fit); ``skip``ped ones (unpinned rigid bodies) meet it in :mod:`.rigid_contacts`."""
     n = p.shape[0]
     for i in prange(n):
         depth[i] = 0.0
-        if inv_m[i] == 0.0:
+        if inv_m[i] == 0.0 or skip[i]:
             continue
         depth[i] = plane_push(p, dp, shape, soft, i, nx, ny, nz, height)
 

@@ -165,8 +165,11 @@ def damping_bodies(sums, body_chunk_ptr, body_active, body_ptr, x, out):
 
 
 @parallel_kernel
-def damping_apply(x, v, body_s, inv_m, body_motion, body_factor):
-    """v += k (v_cm + ω × r − v): removes only the non-rigid part of each body's motion."""
+def damping_apply(x, v, omega, body_s, inv_m, body_motion, body_factor):
+    """v += k (v_cm + ω × r − v), ω_i += k (ω − ω_i): removes only the non-rigid part of each
+    body's motion. The rigid field is the projection of (v, ω_i) in the kinetic-energy norm
+    (spins included, see :func:`damping_chunk_sums`), so moving both toward it never adds
+    energy; moving v alone did when the particles spun faster than the body."""
     n = x.shape[0]
     for i in prange(n):
         b = body_s[i]
@@ -180,6 +183,9 @@ def damping_apply(x, v, body_s, inv_m, body_motion, body_factor):
         v[i, 0] += k * (body_motion[b, 3] + wy * rz - wz * ry - v[i, 0])
         v[i, 1] += k * (body_motion[b, 4] + wz * rx - wx * rz - v[i, 1])
         v[i, 2] += k * (body_motion[b, 5] + wx * ry - wy * rx - v[i, 2])
+        omega[i, 0] += k * (wx - omega[i, 0])
+        omega[i, 1] += k * (wy - omega[i, 1])
+        omega[i, 2] += k * (wz - omega[i, 2])
 
 
 @checked_kernel

@@ -208,6 +208,7 @@ class Model:
         self.body_ptr_s = bstart.astype(np.int64)
         self.body_rigid = np.array([materials[k].rigid for k in self.body_object], dtype=np.bool_)
         self.body_damping = np.array([materials[k].damping for k in self.body_object])
+        self.body_stiffness = np.array([materials[k].stiffness for k in self.body_object])
         self.body_mass = np.add.reduceat(m, bstart[:-1]) if n else np.zeros(0)
         self.body_rest_centre = np.add.reduceat(m[:, None] * x, bstart[:-1], axis=0) / self.body_mass[:, None]
         self.body_pinned = np.add.reduceat(pinned.astype(np.int64), bstart[:-1]) > 0
@@ -222,6 +223,14 @@ class Model:
         second = np.add.reduceat(m * np.sum(self.rest_rel_s**2, axis=1), bstart[:-1]) if n else np.zeros(0)
         self.body_length = np.sqrt((second + np.trace(self.body_ellipsoids, axis1=1, axis2=2))
                                    / self.body_mass) if n else np.zeros(0)
+        # rest inertia about the mass centre (the particles' own ellipsoids included, so a
+        # one-particle body has one) and its inverse, for the rigid plane contacts
+        inertia = np.einsum("n,nij->nij", m, np.einsum("ni,ni->n", self.rest_rel_s, self.rest_rel_s)[:, None, None]
+                            * np.eye(3) - np.einsum("ni,nj->nij", self.rest_rel_s, self.rest_rel_s))
+        body_inertia = (np.add.reduceat(inertia, bstart[:-1], axis=0) if n else np.zeros((0, 3, 3)))
+        body_inertia = body_inertia + (np.trace(self.body_ellipsoids, axis1=1, axis2=2)[:, None, None]
+                                       * np.eye(3) - self.body_ellipsoids)
+        self.body_inv_inertia = np.linalg.pinv(body_inertia) if n else np.zeros((0, 3, 3))
         from .settings import reference_step
 
         self.body_reference_step = np.array([reference_step(L) for L in self.body_length])
@@ -246,7 +255,9 @@ class Model:
         self.uses_inter_body = self.body_count > 1
         self.uses_self_collision = bool(np.any(self.self_collision_s))
         self.uses_pairs = self.uses_inter_body or self.uses_self_collision
-        self.uses_damping = bool(np.any(self.body_damping[soft_bodies] > 0.0))
+        # the goal springs are damped (settings.GOAL_DAMPING_RATIO) even at damping 0
+        self.uses_damping = bool(np.any((self.body_damping[soft_bodies] > 0.0)
+                                        | (self.body_stiffness[soft_bodies] > 0.0)))
         self.uses_pins = bool(pinned.any())
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
         self.max_radius = float(radii.max())
@@ -265,6 +276,10 @@ class Model:
                                                     or ground.dynamic_friction > 0)) or (
             self.uses_pairs and mus > 0) or (self.uses_colliders and (mus > 0 or col_mus > 0))
         self.soft_s = ~self.rigid_s
+        # rigid bodies without pins meet the ground and colliders as bodies (.rigid_contacts)
+        self.body_planar = self.body_rigid & ~self.body_pinned
+        self.planar_s = self.body_planar[body] if n else np.zeros(0, dtype=np.bool_)
+        self.uses_rigid_planes = bool(self.body_planar.any()) and (self.uses_ground or self.uses_colliders)
         body_inv_mass = 1.0 / self.body_mass
         self.contact_w_s = np.where(pinned, 0.0, np.where(self.rigid_s, body_inv_mass[body], 1.0 / m))
         return self
@@ -290,6 +305,7 @@ class Model:
         return {
             "soft_shape_matching": self.uses_soft,
             "rigid_fit": self.uses_rigid,
+            "rigid_plane_contacts": self.uses_rigid_planes,
             "ground": self.uses_ground,
             "colliders": self.uses_colliders,
             "inter_body_contacts": self.uses_inter_body,

@@ -15,8 +15,19 @@ Material parameters mean the same thing at any ``substeps`` × ``iterations``:
   weight w = 0.2 (0.5 % at s = 0.5; soft at 0.005). With XPBD's λ the result
   no longer depends on the iteration count, and as substeps shrink it converges to the motion of
   that spring system. s = 1 is rigid (α = 0, see :mod:`.shape_matching`).
+- The goal springs are damped: the non-rigid velocity (relative to the body's rigid motion,
+  Müller et al. 2007 §3.5) decays at the rate 2 ζ₀ ω₀ with the damping ratio ζ₀ =
+  ``GOAL_DAMPING_RATIO`` = 0.5, so a wobble dies within about one period. Undamped, a
+  stiffness-0.5 body of 10 cm rang at ω₀ = 300 rad/s (48 Hz): far above what a frame rate shows,
+  it stored the impact energy of a landing and gave it back as an elastic rebound that only
+  very fine substeps (ω₀h < 0.3) resolved, so coarse and fine bakes of the same scene differed
+  by most of the body's size and the error-against-run-time report could not converge. Damped,
+  a soft body still deforms on impact, wobbles a little and returns to its shape, and the bunny
+  drop converges at first order: 16.7, 9.8, 3.3, 1.0, 0.4 % worst RMS at 8, 16, 32, 64, 128
+  substeps against 256 (ζ₀ = 1: 17, 11, 5.7, 2.4, 0.9; ζ₀ = 0.25: 35, 27, 12, 5.8, 1.9).
 - ``damping`` d ∈ [0, 1) is the fraction of the non-rigid velocity removed per reference step T
-  (the body's, as above); a substep h removes 1 − (1 − d)^(h / T).
+  (the body's, as above) on top of that; a substep h removes
+  1 − (1 − d)^(h / T) · exp(−2 ζ₀ ω₀ h).
 - ``bounce`` e ∈ [0, 1] is a restitution: the normal approach velocity of a new contact comes back
   as e times itself. It replaces the seed's σ filter (σ = 1000 ≈ e = 1, σ = 0.01 ≈ e = 0) and never
   divides by a speed.
@@ -35,6 +46,8 @@ from ..errors import InputError
 REFERENCE_STEP = 1.0 / 300.0
 #: Body size (m, radius of gyration) whose reference step is ``REFERENCE_STEP``.
 REFERENCE_LENGTH = 0.1
+#: Damping ratio ζ₀ of the goal springs (1 would be critical). See the module docstring.
+GOAL_DAMPING_RATIO = 0.5
 
 
 def reference_step(length: float = REFERENCE_LENGTH) -> float:
@@ -60,9 +73,15 @@ def compliance_ratio(stiffness: float, h: float, step: float = REFERENCE_STEP) -
     return 1.0 / (spring_omega(s, step) * h) ** 2
 
 
-def damping_per_substep(damping: float, h: float, step: float = REFERENCE_STEP) -> float:
-    """Fraction of the non-rigid velocity removed in one substep of length h."""
-    return 1.0 - (1.0 - float(damping)) ** (h / step)
+def damping_per_substep(damping: float, h: float, step: float = REFERENCE_STEP,
+                        stiffness: float = 0.0) -> float:
+    """Fraction of the non-rigid velocity removed in one substep of length h: the material's
+    ``damping`` (per reference step) and the goal springs' own damping, rate
+    2 ζ₀ ω₀ with ζ₀ = ``GOAL_DAMPING_RATIO`` (see the module docstring). Exact exponentials, so
+    the same at any h."""
+    s = float(stiffness)
+    spring = 2.0 * GOAL_DAMPING_RATIO * spring_omega(s, step) if 0.0 < s < 1.0 else 0.0
+    return 1.0 - (1.0 - float(damping)) ** (h / step) * math.exp(-spring * h)
 
 
 @dataclass(frozen=True)

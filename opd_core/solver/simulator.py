@@ -35,6 +35,7 @@ from ..quaternion import quat_conjugate_np, quat_multiply_np
 from . import colliders as CO
 from . import contacts as C
 from . import integrate as I
+from . import rigid_contacts as RC
 from . import shape_matching as SM
 from .model import HEAVY, Model
 
@@ -56,6 +57,12 @@ BODY_GOAL_WEIGHT = 0.2
 #: warm start (the first particle's orientation) can be far from a bent body's best rotation,
 #: and one fit per body per iteration is cheap.
 BODY_ROTATION_ITERATIONS = 8
+#: Sequential-impulse sweeps over a rigid body's plane contacts in the velocity pass
+#: (rigid_contacts.rigid_plane_velocities): enough for a face landing flat to share its impact.
+RIGID_VELOCITY_SWEEPS = 8
+#: Gauss–Seidel passes over a rigid body's plane contacts per iteration (rigid_contacts): one
+#: pass lets the contact order tip a body resting on a face.
+RIGID_POSITION_SWEEPS = 4
 #: Gauss–Seidel sweeps over one particle's own contacts (see contacts.pair_contacts).
 CONTACT_SWEEPS = 2
 from .settings import SolverSettings, compliance_ratio, damping_per_substep
@@ -92,8 +99,9 @@ class Simulator:
         self.beta_s = np.array([compliance_ratio(k, self.h, t) for k, t in
                                 zip(model.stiffness_s, model.body_reference_step[model.body_s])]) if n else np.zeros(0)
         self.damping_factor = np.array(
-            [0.0 if r else damping_per_substep(d, self.h, t) for d, r, t in
-             zip(model.body_damping, model.body_rigid, model.body_reference_step)])
+            [0.0 if r else damping_per_substep(d, self.h, t, k) for d, r, t, k in
+             zip(model.body_damping, model.body_rigid, model.body_reference_step,
+                 model.body_stiffness)])
         self.uses_damping = bool(np.any(self.damping_factor > 0.0))
         g = np.asarray(s.gravity, dtype=np.float64)
         self.rest_threshold = 2.0 * float(np.linalg.norm(g)) * self.h * self.h
@@ -144,6 +152,7 @@ class Simulator:
             self.damp_sums = z((model.chunk_start.shape[0], 16))
             self.body_motion = z((nb, 9))
             self.damp_active = self.damping_factor > 0.0
+            self.x_mid = z((n, 3))
         if model.uses_colliders:
             self.collider_plane = z((n, 4))
             self.collider_mu = z((n, 2))
@@ -156,6 +165,16 @@ class Simulator:
             self.rest_speed = 2.0 * float(np.linalg.norm(g)) * self.h
             self.refit_sums = z((model.chunk_start.shape[0], 16))
             self.refit_motion = z((nb, 9))
+        if model.uses_rigid_planes:
+            self.lam_ground, self.lam_plane, self.depth_rigid = z(n), z(n), z(n)
+            self.x0 = z((n, 3))
+            self.t0, self.q0 = z((nb, 3)), z((nb, 4))
+            self.pre_v, self.pre_w = z((nb, 3)), z((nb, 3))
+            self.body_vel = z((nb, 6))
+            self.impulses = z((n, 8))
+            self.plane_scratch = z((n, 2))
+            self.no_planes = z((0, 4))
+            self.no_plane_mu = z((0, 2))
         self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
 
     # ------------------------------------------------------------------ public
@@ -213,6 +232,8 @@ class Simulator:
         stats.potential_energy = potential
         stats.max_penetration = float(max(self.depth_ground.max(), self.depth_pairs.max(),
                                           self.depth_colliders.max()))
+        if model.uses_rigid_planes:
+            stats.max_penetration = max(stats.max_penetration, float(self.depth_rigid.max()))
         if model.uses_soft:
             r = self.residual[model.soft_s]
             stats.shape_residual = float(np.sqrt(np.mean(r * r)))
@@ -251,12 +272,25 @@ class Simulator:
         if contacts or self.uses_damping or model.uses_soft:
             I.shape_matrices(q, model.radii_s, self.shape)
         self._body_spin()
+        if model.uses_rigid_planes:
+            first = model.body_ptr_s[:-1]
+            self.x0[:] = x
+            self.t0[:] = self.body_centre
+            self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
+            self.lam_ground[:] = 0.0
+            self.lam_plane[:] = 0.0
+            self.depth_rigid[:] = 0.0
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
                   model.body_s, self.spin_on, self.spin_centre, self.spin)
         if model.uses_pins:
             for _k, idx, target in model.pin_groups:
                 if target is not None:
                     p[idx] = np.asarray(target(t0 + h), dtype=np.float64).reshape(-1, 3)
+        if model.uses_rigid_planes:
+            # each body's velocity before the solve (gravity included), from its first particle
+            first = model.body_ptr_s[:-1]
+            self.pre_w[:] = omega[first]
+            self.pre_v[:] = v[first] - np.cross(self.pre_w, self.x0[first] - self.t0)
         lost = 0
         if model.uses_pairs:
             lost = self._find_pairs()
@@ -299,14 +333,13 @@ class Simulator:
             if model.uses_ground:
                 g = model.ground
                 nx, ny, nz = self.ground_n
-                C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.bounce_s,
-                                  nx, ny, nz, g.height, g.bounce, self.rest_threshold, self.dp,
-                                  self.depth_ground)
+                C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
+                                  nx, ny, nz, g.height, self.dp, self.depth_ground)
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
             if model.uses_colliders:
-                CO.collider_contacts(p, self.shape, model.inv_m_s, model.soft_s,
+                CO.collider_contacts(p, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
                                      self.collider_plane, self.dp, self.depth_colliders)
                 if model.uses_friction:
                     CO.collider_friction(p, x, self.dp, model.soft_s, self.depth_colliders,
@@ -323,6 +356,8 @@ class Simulator:
                 if not contacts:
                     self.dp[:] = 0.0
                 self._rigid_fit(p)
+                if model.uses_rigid_planes:
+                    self._rigid_planes()
                 SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.rigid_s, self.body_centre, self.body_quat)
         if model.uses_ground or model.uses_colliders:
@@ -330,14 +365,55 @@ class Simulator:
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
         if model.uses_ground or model.uses_colliders:
             self._ground_restitution()
+        if model.uses_rigid_planes:
+            self._rigid_plane_velocities()
         if self.uses_damping:
-            I.damping_chunk_sums(x, v, omega, model.m_s, self.shape,
+            # about the substep's midpoints: there the chord velocity (p − x)/h of a rigid
+            # rotation is exactly a rigid field ω' × r, so damping leaves a spin untouched
+            xm = self.x_mid
+            np.multiply(v, -0.5 * h, out=xm)
+            xm += x
+            I.damping_chunk_sums(xm, v, omega, model.m_s, self.shape,
                                  model.chunk_start, model.chunk_end, model.chunk_body,
                                  model.body_ptr_s, self.damp_active, self.damp_sums)
             I.damping_bodies(self.damp_sums, model.body_chunk_ptr, self.damp_active,
-                             model.body_ptr_s, x, self.body_motion)
-            I.damping_apply(x, v, model.body_s, model.inv_m_s, self.body_motion, self.damping_factor)
+                             model.body_ptr_s, xm, self.body_motion)
+            I.damping_apply(xm, v, omega, model.body_s, model.inv_m_s, self.body_motion,
+                            self.damping_factor)
         return lost
+
+    def _plane_args(self):
+        model = self.model
+        if model.uses_ground:
+            g = model.ground
+            return (True, *self.ground_n, g.height, g.static_friction, g.dynamic_friction, g.bounce)
+        return (False, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _rigid_planes(self) -> None:
+        """Plane contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
+        model = self.model
+        use_g, nx, ny, nz, height, mu_s, _mu_k, _e = self._plane_args()
+        plane = self.collider_plane if model.uses_colliders else self.no_planes
+        plane_mu = self.collider_mu if model.uses_colliders else self.no_plane_mu
+        RC.rigid_plane_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
+                                model.body_ptr_s, model.body_planar, model.body_mass,
+                                model.body_inv_inertia, model.rest_rel_s, model.mu_s_s, use_g,
+                                nx, ny, nz, height, mu_s, plane, plane_mu, self.rest_speed,
+                                self.body_centre, self.body_quat, self.lam_ground, self.lam_plane,
+                                RIGID_POSITION_SWEEPS, self.plane_scratch, self.depth_rigid)
+
+    def _rigid_plane_velocities(self) -> None:
+        model = self.model
+        use_g, nx, ny, nz, _h, mu_s, mu_k, e = self._plane_args()
+        plane = self.collider_plane if model.uses_colliders else self.no_planes
+        plane_mu = self.collider_mu if model.uses_colliders else self.no_plane_mu
+        RC.rigid_plane_velocities(self.x, self.v, self.omega, self.x0, self.shape, model.body_ptr_s,
+                                  model.body_planar, model.body_mass, model.body_inv_inertia,
+                                  model.rest_rel_s, model.mu_s_s, model.mu_k_s, model.bounce_s, use_g,
+                                  nx, ny, nz, mu_s, mu_k, e, plane, plane_mu, self.body_centre, self.body_quat,
+                                  self.t0, self.q0, self.pre_v, self.pre_w, 1.0 / self.h,
+                                  self.rest_speed, self.lam_ground, self.lam_plane,
+                                  RIGID_VELOCITY_SWEEPS, self.impulses, self.body_vel)
 
     def _body_spin(self) -> None:
         """Centre and angular velocity of each body for the prediction: a rigid body's pose
