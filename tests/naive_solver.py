@@ -73,6 +73,9 @@ class NaiveSolver:
                               zip(model.body_damping, model.body_rigid, model.body_reference_step,
                                   model.body_stiffness)])
         self.rest_threshold = 2.0 * np.linalg.norm(settings.gravity) * self.h**2
+        from opd_core.solver.simulator import SELF_RELAX, SELF_RELAX_STEP
+
+        self.self_relax = 1.0 - (1.0 - SELF_RELAX) ** (self.h / SELF_RELAX_STEP)  # a rate
 
     # ---------------------------------------------------------------- pieces
     def members(self, k):
@@ -108,33 +111,49 @@ class NaiveSolver:
             quat[b] = extract_rotation(a, quat[b], sweeps)
             centre[b] = t0 + (c - quat_to_matrix_np(quat[b]) @ cb)
 
-    def rigid_fit(self, p, qp, dp, centre, quat, planes=None):
+    def rigid_fit(self, p, qp, dp, centre, quat, contacts=None):
         md = self.model
         self.body_fit(p, dp, centre, quat, True)
-        if planes is not None:
-            self.rigid_planes(centre, quat, *planes)
+        if contacts is not None:
+            self.rigid_contacts(p, qp, *contacts)
         for i in range(md.particle_count):
             if md.rigid_s[i]:
                 b = md.body_s[i]
                 p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                 qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
-    # ------------------------------------------------ rigid bodies on the ground, at body level
-    def _ground_rows(self, i):
-        md, gr = self.model, self.model.ground
-        return (np.asarray(gr.normal), gr.height, 0.5 * (md.mu_s_s[i] + gr.static_friction),
-                0.5 * (md.mu_k_s[i] + gr.dynamic_friction), 0.5 * (md.bounce_s[i] + gr.bounce))
+    # ------------------------------------------------ rigid bodies' contacts, at body level
+    def _rows(self, i, pairs, p):
+        """(row, n, level, w_other, j, μ_s, μ_k, e) of particle i's contacts (rigid_contacts)."""
+        md = self.model
+        rows = []
+        if md.uses_ground:
+            gr = md.ground
+            nrm = np.asarray(gr.normal)
+            rows.append((0, nrm, gr.height + support(self._shapes[i], nrm), 0.0, -1,
+                         0.5 * (md.mu_s_s[i] + gr.static_friction),
+                         0.5 * (md.mu_k_s[i] + gr.dynamic_friction), 0.5 * (md.bounce_s[i] + gr.bounce)))
+        for c, (j, nrm, hs) in enumerate(pairs[i] if pairs is not None else []):
+            if md.body_s[j] == md.body_s[i]:
+                continue
+            rows.append((2 + c, nrm, nrm @ p[j] + hs, md.contact_w_s[j], j,
+                         0.5 * (md.mu_s_s[i] + md.mu_s_s[j]), 0.5 * (md.mu_k_s[i] + md.mu_k_s[j]),
+                         0.5 * (md.bounce_s[i] + md.bounce_s[j])))
+        return rows
 
-    def _lever(self, b, i, centre, quat, shapes, nrm):
+    def _lever(self, b, i, centre, quat, nrm):
         md = self.model
         c = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
-        sup = support(shapes[i], nrm)
-        contact = c - shapes[i] @ nrm / sup
-        return contact - centre[b], nrm @ c - sup, c
+        sup = support(self._shapes[i], nrm)
+        return c - self._shapes[i] @ nrm / sup - centre[b], c
 
     def _inv_inertia(self, b, quat):
         r = quat_to_matrix_np(quat[b])
         return r @ self.model.body_inv_inertia[b] @ r.T
+
+    def _w(self, b, inv_i, r, u):
+        k = np.cross(r, u)
+        return 1.0 / self.model.body_mass[b] + k @ inv_i @ k
 
     def _apply(self, b, centre, quat, impulse, moment, inv_i):
         md = self.model
@@ -143,115 +162,141 @@ class NaiveSolver:
         dq = quat_multiply_np(np.concatenate([[0.0], theta]), quat[b])
         quat[b] = (quat[b] + 0.5 * dq) / np.linalg.norm(quat[b] + 0.5 * dq)
 
-    def rigid_planes(self, centre, quat, t0, q0, pre_v, pre_w, shapes, lam):
-        """Jacobi passes of normal and static-friction corrections (rigid_contacts)."""
+    def rigid_contacts(self, p, qp, x, v, centre, quat, t0, q0, pre_v, pre_w, lam, pairs):
+        """Jacobi passes of normal and static-friction corrections (rigid_contacts); between
+        passes every rigid particle moves to its body's new pose."""
         from opd_core.solver.simulator import RIGID_POSITION_SWEEPS
 
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
-        for b in range(md.body_count):
-            if not md.body_planar[b]:
-                continue
-            m = md.body_mass[b]
-            idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
-            for _sweep in range(RIGID_POSITION_SWEEPS):
+        for _sweep in range(RIGID_POSITION_SWEEPS):
+            for b in range(md.body_count):
+                if not md.body_planar[b]:
+                    continue
+                idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
                 inv_i = self._inv_inertia(b, quat)
                 found = []
                 for i in idx:
-                    nrm, height, _ms, _mk, _e = self._ground_rows(i)
-                    r, above, _c = self._lever(b, i, centre, quat, shapes, nrm)
-                    pen = height - above
-                    if pen > 0:
-                        k = np.cross(r, nrm)
-                        found.append((i, pen / (1.0 / m + k @ inv_i @ k), r, nrm))
+                    for row, nrm, level, w_o, _j, _ms, _mk, _e in self._rows(i, pairs, p):
+                        r, c = self._lever(b, i, centre, quat, nrm)
+                        pen = level - nrm @ c
+                        if pen > 0:
+                            found.append((i, row, pen / (self._w(b, inv_i, r, nrm) + w_o), r, nrm))
                 if not found:
                     continue
                 count = len(found)
-                impulse = sum(dl * nrm for _i, dl, _r, nrm in found)
-                moment = sum(np.cross(r, dl * nrm) for _i, dl, r, nrm in found)
+                impulse = sum(dl * nrm for _i, _row, dl, _r, nrm in found)
+                moment = sum(np.cross(r, dl * nrm) for _i, _row, dl, r, nrm in found)
                 self._apply(b, centre, quat, impulse / count, moment / count, inv_i)
-                for i, dl, _r, _n in found:
-                    lam[i] += dl / count
+                for i, row, dl, _r, _n in found:
+                    lam[i, row] += dl / count
                 inv_i = self._inv_inertia(b, quat)
                 rot, rot0 = quat_to_matrix_np(quat[b]), quat_to_matrix_np(q0[b])
                 fric = []
                 for i in idx:
-                    nrm, _height, mu_s, _mk, _e = self._ground_rows(i)
-                    if not (lam[i] > 0 and mu_s > 0):
-                        continue
-                    r, _above, _c = self._lever(b, i, centre, quat, shapes, nrm)
-                    if nrm @ (pre_v[b] + np.cross(pre_w[b], r)) < -rest_speed:
-                        continue  # an impact: its friction is the velocity pass's
-                    disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
-                    tan = disp - (disp @ nrm) * nrm
-                    t = np.linalg.norm(tan)
-                    if t == 0:
-                        continue
-                    u = tan / t
-                    k = np.cross(r, u)
-                    dlt = t / (1.0 / m + k @ inv_i @ k)
-                    if dlt < mu_s * count * lam[i]:
-                        fric.append((-dlt * u, r))
+                    for row, nrm, _level, w_o, j, mu_s, _mk, _e in self._rows(i, pairs, p):
+                        if not (lam[i, row] > 0 and mu_s > 0):
+                            continue
+                        r, _c = self._lever(b, i, centre, quat, nrm)
+                        rel = pre_v[b] + np.cross(pre_w[b], r) - (v[j] if j >= 0 else 0.0)
+                        if nrm @ rel < -rest_speed:
+                            continue  # an impact: its friction is the velocity pass's
+                        disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
+                        if j >= 0:
+                            disp = disp - (p[j] - x[j])
+                        tan = disp - (disp @ nrm) * nrm
+                        t = np.linalg.norm(tan)
+                        if t == 0:
+                            continue
+                        u = tan / t
+                        dlt = t / (self._w(b, inv_i, r, u) + w_o)
+                        if dlt < mu_s * count * lam[i, row]:
+                            fric.append((-dlt * u, r))
                 if fric:
                     self._apply(b, centre, quat, sum(f for f, _r in fric) / len(fric),
                                 sum(np.cross(r, f) for f, r in fric) / len(fric), inv_i)
+            if md.uses_inter_body:
+                for i in range(md.particle_count):
+                    if md.planar_s[i]:
+                        b = md.body_s[i]
+                        p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
+                        qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
-    def rigid_plane_velocities(self, x, v, omega, x0, centre, quat, t0, q0, pre_v, pre_w, shapes, lam):
-        """Sequential impulses: restitution and Coulomb friction of the ground contacts."""
-        from opd_core.solver.simulator import RIGID_VELOCITY_SWEEPS
+    def pair_velocities(self, x, v, v_pre, pairs):
+        """Soft particles' pair push-out gives no speed (contacts.pair_velocities)."""
+        md = self.model
+        rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
+        snap = v.copy()
+        for i in range(md.particle_count):
+            wi = md.contact_w_s[i]
+            if wi == 0 or md.planar_s[i] or not pairs[i]:
+                continue
+            total, active = np.zeros(3), 0
+            for j, nrm, hs in pairs[i]:
+                if not nrm @ (x[i] - x[j]) - hs < 0.01 * hs:
+                    continue
+                un = nrm @ (v_pre[i] - v_pre[j])
+                target = un if un >= 0 else (0.0 if -un <= rest_speed
+                                             else -0.5 * (md.bounce_s[i] + md.bounce_s[j]) * un)
+                vn = nrm @ (snap[i] - snap[j])
+                active += 1
+                if vn > target:
+                    total += (target - vn) * wi / (wi + md.contact_w_s[j]) * nrm
+            if active:
+                v[i] = snap[i] + total / active
+
+    def rigid_contact_velocities(self, x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w, lam, pairs):
+        """Sequential impulses: restitution and Coulomb friction, in rounds between bodies."""
+        from opd_core.solver.simulator import RIGID_VELOCITY_ROUNDS, RIGID_VELOCITY_SWEEPS
 
         md, h = self.model, self.h
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * h
-        for b in range(md.body_count):
-            idx = [i for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]) if lam[i] > 0]
-            if not md.body_planar[b] or not idx:
-                continue
-            m = md.body_mass[b]
-            inv_i = self._inv_inertia(b, quat)
-            vel = (centre[b] - t0[b]) / h
-            dq = quat_multiply_np(quat[b], quat_conjugate_np(q0[b]))
-            if dq[0] < 0:
-                dq = -dq
-            sv = np.linalg.norm(dq[1:])
-            om = 2 * dq[1:] / h if sv < 1e-12 else dq[1:] / sv * 2 * np.arctan2(sv, dq[0]) / h
-            jn = {i: lam[i] / h for i in idx}
-            jt = {i: np.zeros(3) for i in idx}
-
-            def push(impulse, r):
-                nonlocal vel, om
-                vel = vel + impulse / m
-                om = om + inv_i @ np.cross(r, impulse)
-
-            def w_along(r, u):
-                k = np.cross(r, u)
-                return 1.0 / m + k @ inv_i @ k
-
-            for _sweep in range(RIGID_VELOCITY_SWEEPS):
-                for i in idx:
-                    nrm, _height, mu_s, mu_k, e = self._ground_rows(i)
-                    r, _above, c = self._lever(b, i, centre, quat, shapes, nrm)
-                    start = r + centre[b] - c + x0[i] - t0[b]
-                    un = nrm @ (pre_v[b] + np.cross(pre_w[b], start))
-                    target = un if un >= 0 else (0.0 if -un <= rest_speed else -e * un)
-                    vn = nrm @ (vel + np.cross(om, r))
-                    new = max(jn[i] + (target - vn) / w_along(r, nrm), 0.0)
-                    push((new - jn[i]) * nrm, r)
-                    jn[i] = new
-                    if not (mu_k > 0 or mu_s > 0):
-                        continue
-                    vc = vel + np.cross(om, r)
-                    tan = vc - (vc @ nrm) * nrm
-                    want = jt[i].copy()
-                    if np.linalg.norm(tan) > 0:
-                        u = tan / np.linalg.norm(tan)
-                        want = want - np.linalg.norm(tan) / w_along(r, u) * u
-                    if np.linalg.norm(want) > mu_s * jn[i]:
-                        want = want * (mu_k * jn[i] / np.linalg.norm(want))
-                    push(want - jt[i], r)
-                    jt[i] = want
-            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
-            v[sl] = vel + np.cross(om, x[sl] - centre[b])
-            omega[sl] = om
+        state = {}
+        for rnd in range(RIGID_VELOCITY_ROUNDS if md.uses_inter_body else 1):
+            other = v.copy()
+            for b in range(md.body_count):
+                idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+                if not md.body_planar[b] or not any(lam[i].max() > 0 for i in idx):
+                    continue
+                m = md.body_mass[b]
+                inv_i = self._inv_inertia(b, quat)
+                if rnd == 0:
+                    state[b] = [pre_v[b].copy(), pre_w[b].copy(), {}]
+                vel, om, acc = state[b]
+                for _sweep in range(RIGID_VELOCITY_SWEEPS):
+                    for i in idx:
+                        for row, nrm, _level, w_o, j, mu_s, mu_k, e in self._rows(i, pairs, x):
+                            if not lam[i, row] > 0:
+                                continue
+                            jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
+                            r, c = self._lever(b, i, centre, quat, nrm)
+                            start = r + centre[b] - c + x0[i] - t0[b]
+                            rel_pre = pre_v[b] + np.cross(pre_w[b], start) - (v_pre[j] if j >= 0 else 0.0)
+                            un = nrm @ rel_pre
+                            target = -e * un if -un > rest_speed else 0.0
+                            vo = other[j] if j >= 0 else np.zeros(3)
+                            vn = nrm @ (vel + np.cross(om, r) - vo)
+                            new = max(jn + (target - vn) / (self._w(b, inv_i, r, nrm) + w_o), 0.0)
+                            vel = vel + (new - jn) * nrm / m
+                            om = om + inv_i @ np.cross(r, (new - jn) * nrm)
+                            jn = new
+                            if mu_k > 0 or mu_s > 0:
+                                vc = vel + np.cross(om, r) - vo
+                                tan = vc - (vc @ nrm) * nrm
+                                want = jt.copy()
+                                if np.linalg.norm(tan) > 0:
+                                    u = tan / np.linalg.norm(tan)
+                                    want = want - np.linalg.norm(tan) / (self._w(b, inv_i, r, u) + w_o) * u
+                                if np.linalg.norm(want) > mu_s * jn:
+                                    want = want * (mu_k * jn / np.linalg.norm(want))
+                                vel = vel + (want - jt) / m
+                                om = om + inv_i @ np.cross(r, want - jt)
+                                jt = want
+                            acc[(i, row)] = (jn, jt)
+                state[b] = [vel, om, acc]
+                sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+                v[sl] = vel + np.cross(om, x[sl] - centre[b])
+                omega[sl] = om
 
     def body_pose(self, x, q):
         md = self.model
@@ -341,14 +386,15 @@ class NaiveSolver:
             qp[i] = quat_multiply_np(quat_exp(omega[i], h), q[i])
             qp[i] /= np.linalg.norm(qp[i])
         shapes = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
-        planes = None
-        lam_g = np.zeros(n)
-        if md.uses_rigid_planes:
+        self._shapes = shapes
+        pairs = self.pairs(x, v, shapes) if md.uses_pairs else None
+        contacts = None
+        if md.uses_rigid_contacts:
             first = md.body_ptr_s[:-1]
             pre_w = omega[first].copy()
             pre_v = v[first] - np.cross(pre_w, x0[first] - t0)
-            planes = (t0, q0, pre_v, pre_w, shapes, lam_g)
-        pairs = self.pairs(x, v, shapes) if md.uses_pairs else None
+            lam_c = np.zeros((n, 2 + self.s.contact_capacity))
+            contacts = (x, v, centre, quat, t0, q0, pre_v, pre_w, lam_c, pairs)
         lam = np.zeros((n, 3))
         for b in range(md.body_count):
             i0 = md.body_ptr_s[b]
@@ -401,6 +447,9 @@ class NaiveSolver:
                     pen = -d
                     depth[i] = pen
                     corr = pen * nrm
+                    old = gr.height + support(shapes[i], nrm) - nrm @ x[i]
+                    if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
+                        corr = max(pen - (1.0 - self.self_relax) * min(old, pen), 0.0) * nrm
                     if md.uses_friction:
                         disp = p[i] + corr - x[i]
                         tan = disp - (disp @ nrm) * nrm
@@ -417,7 +466,7 @@ class NaiveSolver:
                 add = np.zeros((n, 3))
                 for i in range(n):
                     wi = md.contact_w_s[i]
-                    if wi == 0.0:
+                    if wi == 0.0 or md.planar_s[i]:
                         continue
                     own = np.zeros(3)
                     for _sweep in range(2):
@@ -425,9 +474,8 @@ class NaiveSolver:
                             c0 = nrm @ (p[i] - p[j]) - hs
                             if c0 >= 0:
                                 continue
-                            if md.body_s[i] == md.body_s[j]:
-                                un = nrm @ ((p[i] - x[i]) - (p[j] - x[j]))
-                                c0 = max(c0, -(max(-un, 0.0) + 0.05 * (-c0)))
+                            un = nrm @ ((p[i] - x[i]) - (p[j] - x[j]))
+                            c0 = max(c0, -(max(-un, 0.0) + self.self_relax * (-c0)))
                             share = wi / (wi + md.contact_w_s[j])
                             cval = c0 + nrm @ own - (1.0 - share) * c0
                             if cval < 0:
@@ -460,7 +508,7 @@ class NaiveSolver:
                     if md.soft_s[i]:
                         p[i] += add[i]
             if md.uses_rigid:
-                self.rigid_fit(p, qp, dp, centre, quat, planes)
+                self.rigid_fit(p, qp, dp, centre, quat, contacts)
         new_v = (p - x) / h
         new_omega = np.zeros((n, 3))
         for i in range(n):
@@ -474,8 +522,11 @@ class NaiveSolver:
         q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
         if md.uses_ground:
             self.restitution(x, v, v_pre, omega, depth)
-        if planes is not None:
-            self.rigid_plane_velocities(x, v, omega, x0, centre, quat, *planes)
+        if md.uses_pairs:
+            self.pair_velocities(x, v, v_pre, pairs)
+        if contacts is not None:
+            self.rigid_contact_velocities(x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w,
+                                          lam_c, pairs)
         if np.any(self.damp > 0):
             for b in range(md.body_count):
                 k = self.damp[b]

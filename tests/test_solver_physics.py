@@ -196,22 +196,37 @@ def test_flat_ellipsoids_meeting_off_axis_collide():
     # to the side: the centre line is nearly horizontal, where the discs' radius is 10 cm, so
     # the centre-line radius test would see a 5 cm overlap at once and push them apart
     # sideways; the Minkowski-sum normal sees the 1 cm vertical gap, then the contact
+    from naive_solver import contact_normal, shape_matrix, support
+
     radii = np.array([[0.1, 0.1, 0.01]])
     a = G.graph_from_points([[0.0, 0.0, 0.0]], 0.1, radii=radii)
     b = G.graph_from_points([[0.15, 0.0, 0.03]], 0.1, radii=radii)
-    s = SolverSettings(gravity=(0.0, 0.0, 0.0))
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), fps=1152.0, substeps=1)  # a frame = a substep
     model = Model.build([a, b], RIGID, s)
     state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.0, 0.0, -0.5]])
     sim = Simulator(model, s)
-    sim.step(state, 0)  # 2 cm of travel: the gap closes within this frame
-    sim.step(state, 1)
-    # two equal spheroids touch where their offset meets the spheroid of doubled radii:
-    # dz = 0.02 √(1 − (0.15 / 0.2)²)
-    dz = state.x[1, 2] - state.x[0, 2]
-    assert abs(dz - 0.02 * np.sqrt(1 - 0.75**2)) < 2e-4
-    assert abs(state.x[1, 0] - state.x[0, 0] - 0.15) < 1e-3  # not pushed sideways
-    # equal masses, inelastic: both move down at half the speed
-    assert np.allclose(state.v[:, 2], -0.25, atol=0.02)
+    first_contact = None
+    for f in range(192):
+        before = state.v[0, 2]
+        sim.step(state, f)
+        ma, mb = (shape_matrix(state.q[k], radii[0]) for k in (0, 1))
+        d = state.x[1] - state.x[0]
+        n = contact_normal(ma, mb, d)
+        gap = n @ d - support(ma, n) - support(mb, n)
+        assert gap > -2e-3, (f, gap)  # they never pass into each other
+        if first_contact is None and state.v[0, 2] != before:
+            first_contact = d[2]
+    # they met at the height where the spheroids touch along the Minkowski normal (the
+    # offset meets the spheroid of doubled radii: dz = 0.02 √(1 − (0.15 / 0.2)²) = 1.32 cm,
+    # less one substep of travel), not at the 3 cm where they start
+    assert first_contact is not None
+    assert 0.0132 - 0.5 / 1152 - 1e-4 < first_contact < 0.0132 + 1e-4, first_contact
+    # an off-centre contact: linear momentum conserved, nothing pushed sideways, both discs
+    # turned by the impact (the same way: the contact forces are opposite at opposite levers)
+    assert np.allclose(state.v[:, 2].mean(), -0.25, atol=1e-9)
+    assert abs(state.v[:, 0].sum()) < 1e-9
+    assert abs(state.x[1, 0] - state.x[0, 0] - 0.15) < 2e-3
+    assert state.omega[0, 1] * state.omega[1, 1] > 0.0
 
 
 def test_bounce_controls_rebound_without_nan_at_rest():

@@ -247,7 +247,7 @@ def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_
 
 
 @parallel_kernel
-def collider_contacts(p, shape, inv_m, soft, skip, plane, dp, depth):
+def collider_contacts(p, x, shape, inv_m, soft, skip, plane, relax, dp, depth):
     """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
     n = p.shape[0]
     for i in prange(n):
@@ -255,7 +255,8 @@ def collider_contacts(p, shape, inv_m, soft, skip, plane, dp, depth):
         height = plane[i, 3]
         if inv_m[i] == 0.0 or skip[i] or not math.isfinite(height):
             continue
-        depth[i] = plane_push(p, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2], height)
+        depth[i] = plane_push(p, x, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
+                              height, relax)
 
 
 @parallel_kernel

@@ -49,7 +49,7 @@ from .linalg import solve_sym3, support
 
 
 @parallel_kernel
-def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, dp, depth):
+def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, relax, dp, depth):
     """Push particles above the plane; soft ones in place, those of pinned rigid bodies into dp
     (for the fit); ``skip``ped ones (unpinned rigid bodies) meet it in :mod:`.rigid_contacts`."""
     n = p.shape[0]
@@ -57,7 +57,7 @@ def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, dp, dept
         depth[i] = 0.0
         if inv_m[i] == 0.0 or skip[i]:
             continue
-        depth[i] = plane_push(p, dp, shape, soft, i, nx, ny, nz, height)
+        depth[i] = plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax)
 
 
 @parallel_kernel
@@ -93,18 +93,27 @@ def ground_friction(p, x, dp, soft, depth, mu_s, mu_k, nx, ny, nz, ground_mu_s, 
 # ------------------------------------------------------------------ one particle against one plane
 # Shared by the ground (one plane for all) and the mesh colliders (a plane per particle).
 @kernel
-def plane_push(p, dp, shape, soft, i, nx, ny, nz, height):
+def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
     """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
-    particles move in place, rigid ones into ``dp`` (for the fit). Returns the depth (0 if clear)."""
+    particles move in place, rigid ones into ``dp`` (for the fit). Returns the depth (0 if clear).
+
+    A soft particle's motion into the plane this substep is stopped fully, but a penetration it
+    already had at the substep's start x only by the fraction ``relax``: pushed out at once, a
+    body that starts inside the ground (or is pressed in by another) passes the push-out on to
+    its whole shape as a jump of penetration / h."""
     sup = support(shape, i, nx, ny, nz)
     d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
     if d >= 0.0:
         return 0.0
     pen = -d
     if soft[i]:
-        p[i, 0] += pen * nx
-        p[i, 1] += pen * ny
-        p[i, 2] += pen * nz
+        old = height + sup - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
+        push = pen
+        if old > 0.0:
+            push = max(pen - (1.0 - relax) * min(old, pen), 0.0)
+        p[i, 0] += push * nx
+        p[i, 1] += push * ny
+        p[i, 2] += push * nz
     else:
         dp[i, 0] += pen * nx
         dp[i, 1] += pen * ny
@@ -413,7 +422,7 @@ def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, 
 
 @parallel_kernel
 def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, bounce, mu_s,
-                  mu_k, rest_threshold, use_friction, sweeps, self_relax, depth):
+                  mu_k, rest_threshold, use_friction, sweeps, self_relax, skip, depth):
     """Contact (and friction) correction of each particle from all its contacts, added to dp.
 
     Between particles the update is Jacobi (each side takes its share w_i / (w_i + w_j) of the
@@ -426,16 +435,20 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
     Self contacts are frictionless: in a squeezed soft body they are mostly interior particles
     pressed together, and friction there would lock the body in its squeezed shape.
 
-    Self contacts (both particles in one body) stop the approach of the substep fully but push
-    out an overlap that was already there at x by only ``self_relax`` of it per substep: a soft
-    body squeezed by an impact would otherwise fire its particles apart (the "bodies fly after
-    impacts" of the seed) when its non-neighbouring particles are pushed out in one substep.
+    Contacts stop the approach of the substep fully but push out an overlap that was already
+    there at x by only ``self_relax`` of it per substep: a soft body squeezed by an impact would
+    otherwise fire its particles apart (the "bodies fly after impacts" of the seed) when its
+    non-neighbouring particles are pushed out in one substep, and bodies that start inside each
+    other would jump apart at overlap / h.
+
+    ``skip``ped particles (those of unpinned rigid bodies) are left to
+    :mod:`.rigid_contacts`; their partners here still take their own share.
     """
     n = p.shape[0]
     for i in prange(n):
         wi = contact_w[i]
         depth[i] = 0.0
-        if wi == 0.0 or cand_count[i] == 0:
+        if wi == 0.0 or cand_count[i] == 0 or skip[i]:
             continue
         ox = 0.0
         oy = 0.0
@@ -448,12 +461,11 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
                       + nz * (p[i, 2] - p[j, 2]) - cand_h[i, c])
                 if C0 >= 0.0:
                     continue
-                if body_s[i] == body_s[j]:
-                    # self contact: resolve the substep's approach and a part of the old overlap
-                    un = (nx * ((p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0]))
-                          + ny * ((p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1]))
-                          + nz * ((p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])))
-                    C0 = max(C0, -(max(-un, 0.0) + self_relax * (-C0)))
+                # resolve the substep's approach and a part of the old overlap
+                un = (nx * ((p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0]))
+                      + ny * ((p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1]))
+                      + nz * ((p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])))
+                C0 = max(C0, -(max(-un, 0.0) + self_relax * (-C0)))
                 # the other side moves away by its share (1 − s)·pen in its own row
                 share = wi / (wi + contact_w[j])
                 C = C0 + nx * ox + ny * oy + nz * oz - (1.0 - share) * C0
@@ -505,3 +517,56 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
             dp[i, 0] += ox + sx * inv
             dp[i, 1] += oy + sy * inv
             dp[i, 2] += oz + sz * inv
+
+
+@parallel_kernel
+def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, bounce,
+                    rest_speed, skip, out):
+    """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
+    solve's push-out gives no speed.
+
+    For each contact still closed at the end positions (gap below 1 % of the summed supports),
+    the relative normal velocity after the solve, n·(v_i − v_j) (``v_snap``, a copy), is cut to
+    its target: e × the approach speed for a contact that approached before the solve
+    (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not. Only
+    a separation faster than the target is cut (a contact pushes, never pulls), particle i by
+    its share w_i / (w_i + w_j), Jacobi-averaged over its contacts into ``out`` (then copied to
+    v by the driver). It only removes speed, so it cannot add energy: an overlap pushed out in
+    one short substep used to leave at overlap / h and fire a rigid body off a soft one."""
+    n = x.shape[0]
+    for i in prange(n):
+        out[i, 0] = v_snap[i, 0]
+        out[i, 1] = v_snap[i, 1]
+        out[i, 2] = v_snap[i, 2]
+        wi = contact_w[i]
+        if wi == 0.0 or skip[i] or cand_count[i] == 0:
+            continue
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        active = 0
+        for c in range(cand_count[i]):
+            j = cand_j[i, c]
+            nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
+            gap = (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1]) + nz * (x[i, 2] - x[j, 2])
+                   - cand_h[i, c])
+            if not gap < 0.01 * cand_h[i, c]:
+                continue
+            un = (nx * (v_pre[i, 0] - v_pre[j, 0]) + ny * (v_pre[i, 1] - v_pre[j, 1])
+                  + nz * (v_pre[i, 2] - v_pre[j, 2]))
+            target = un
+            if un < 0.0:
+                target = 0.0 if -un <= rest_speed else -0.5 * (bounce[i] + bounce[j]) * un
+            vn = (nx * (v_snap[i, 0] - v_snap[j, 0]) + ny * (v_snap[i, 1] - v_snap[j, 1])
+                  + nz * (v_snap[i, 2] - v_snap[j, 2]))
+            active += 1
+            if vn > target:
+                d = (target - vn) * wi / (wi + contact_w[j])
+                sx += d * nx
+                sy += d * ny
+                sz += d * nz
+        if active > 0:
+            inv = 1.0 / active
+            out[i, 0] += sx * inv
+            out[i, 1] += sy * inv
+            out[i, 2] += sz * inv

@@ -276,10 +276,12 @@ class Model:
                                                     or ground.dynamic_friction > 0)) or (
             self.uses_pairs and mus > 0) or (self.uses_colliders and (mus > 0 or col_mus > 0))
         self.soft_s = ~self.rigid_s
-        # rigid bodies without pins meet the ground and colliders as bodies (.rigid_contacts)
+        # rigid bodies without pins meet the ground, colliders and other bodies as bodies
+        # (.rigid_contacts)
         self.body_planar = self.body_rigid & ~self.body_pinned
         self.planar_s = self.body_planar[body] if n else np.zeros(0, dtype=np.bool_)
-        self.uses_rigid_planes = bool(self.body_planar.any()) and (self.uses_ground or self.uses_colliders)
+        self.uses_rigid_contacts = bool(self.body_planar.any()) and (
+            self.uses_ground or self.uses_colliders or self.uses_inter_body)
         body_inv_mass = 1.0 / self.body_mass
         self.contact_w_s = np.where(pinned, 0.0, np.where(self.rigid_s, body_inv_mass[body], 1.0 / m))
         return self
@@ -305,7 +307,7 @@ class Model:
         return {
             "soft_shape_matching": self.uses_soft,
             "rigid_fit": self.uses_rigid,
-            "rigid_plane_contacts": self.uses_rigid_planes,
+            "rigid_body_contacts": self.uses_rigid_contacts,
             "ground": self.uses_ground,
             "colliders": self.uses_colliders,
             "inter_body_contacts": self.uses_inter_body,

@@ -102,96 +102,109 @@ def _apply_body_correction(body_centre, body_quat, inv_mass, inv_i, b, rot, px, 
     body_quat[b, 3] = qz
 
 
-@kernel
-def _lever(body_centre, body_quat, rest_rel, shape, b, i, nx, ny, nz):
-    """Particle i's support point against a plane of normal n, as a lever arm r about T, and
-    the signed height of its centre above the plane's support offset."""
-    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
-    sx, sy, sz, sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
-    return (sx - body_centre[b, 0], sy - body_centre[b, 1], sz - body_centre[b, 2],
-            nx * cx + ny * cy + nz * cz - sup, rot)
+#: Rows of a particle's contact table: 0 the ground, 1 its collider plane, 2.. its pair contacts.
+GROUND_ROW = 0
+PLANE_ROW = 1
+PAIR_ROW = 2
 
 
 @kernel
-def _approach(pre_v, pre_w, b, rx, ry, rz, nx, ny, nz):
-    """Normal velocity of the body's motion before the solve at lever arm r."""
-    wx, wy, wz = pre_w[b, 0], pre_w[b, 1], pre_w[b, 2]
-    return ((pre_v[b, 0] + wy * rz - wz * ry) * nx + (pre_v[b, 1] + wz * rx - wx * rz) * ny
-            + (pre_v[b, 2] + wx * ry - wy * rx) * nz)
+def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
+         cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v_other, mu_s, mu_k,
+         bounce, shape):
+    """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
+
+    The constraint is n·c_i ≥ level on the particle's centre c_i: for a plane {n·y = height}
+    level = height + (i's support distance along n); for a pair with particle j (normal n from
+    j to i, summed supports H, see :mod:`.contacts`) level = n·p_j + H. ``w_other`` is the
+    other side's inverse mass (0 for a plane), j = −1 for a plane."""
+    if k == GROUND_ROW:
+        if not use_ground:
+            return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+        sup = _support(shape, i, gnx, gny, gnz)
+        return (True, gnx, gny, gnz, g_height + sup, 0.0, -1, 0.5 * (mu_s[i] + g_mu_s),
+                0.5 * (mu_k[i] + g_mu_k), 0.5 * (bounce[i] + g_bounce))
+    if k == PLANE_ROW:
+        if plane.shape[0] == 0 or not math.isfinite(plane[i, 3]):
+            return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+        sup = _support(shape, i, nx, ny, nz)
+        return (True, nx, ny, nz, plane[i, 3] + sup, 0.0, -1, 0.5 * (mu_s[i] + plane_mu[i, 0]),
+                0.5 * (mu_k[i] + plane_mu[i, 1]), 0.5 * bounce[i])
+    c = k - PAIR_ROW
+    if cand_count.shape[0] == 0 or c >= cand_count[i]:
+        return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+    j = cand_j[i, c]
+    nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
+    level = nx * p[j, 0] + ny * p[j, 1] + nz * p[j, 2] + cand_h[i, c]
+    return (True, nx, ny, nz, level, contact_w[j], j, 0.5 * (mu_s[i] + mu_s[j]),
+            0.5 * (mu_k[i] + mu_k[j]), 0.5 * (bounce[i] + bounce[j]))
 
 
 @kernel
-def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, i,
-                     nx, ny, nz, mu_s, lam):
-    """Impulse (and lever arm) that undoes the tangential motion of contact i over the substep
-    if it is within μ_s λ, else zeros: the motion of the body-fixed material point now at the
-    support point s is s − (T₀ + R₀ Rᵀ r) (Müller et al. 2020, eq. 27)."""
-    rx, ry, rz, _height, rot = _lever(body_centre, body_quat, rest_rel, shape, b, i, nx, ny, nz)
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    lx = r00 * rx + r10 * ry + r20 * rz
-    ly = r01 * rx + r11 * ry + r21 * rz
-    lz = r02 * rx + r12 * ry + r22 * rz
-    o00, o01, o02, o10, o11, o12, o20, o21, o22 = quat_to_mat(q0[b, 0], q0[b, 1], q0[b, 2], q0[b, 3])
-    dx = body_centre[b, 0] + rx - (t0[b, 0] + o00 * lx + o01 * ly + o02 * lz)
-    dy = body_centre[b, 1] + ry - (t0[b, 1] + o10 * lx + o11 * ly + o12 * lz)
-    dz = body_centre[b, 2] + rz - (t0[b, 2] + o20 * lx + o21 * ly + o22 * lz)
-    dn = dx * nx + dy * ny + dz * nz
-    tx, ty, tz = dx - dn * nx, dy - dn * ny, dz - dn * nz
-    t = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if not t > 0.0:
-        return 0.0, 0.0, 0.0, rx, ry, rz
-    ux, uy, uz = tx / t, ty / t, tz / t
-    dlt = t / _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz)
-    if not dlt < mu_s * lam:
-        return 0.0, 0.0, 0.0, rx, ry, rz
-    return -dlt * ux, -dlt * uy, -dlt * uz, rx, ry, rz
+def _support(shape, i, nx, ny, nz):
+    v = (shape[i, 0] * nx * nx + shape[i, 3] * ny * ny + shape[i, 5] * nz * nz
+         + 2.0 * (shape[i, 1] * nx * ny + shape[i, 2] * nx * nz + shape[i, 4] * ny * nz))
+    return math.sqrt(max(v, 0.0))
+
+
+@kernel
+def _row_count(i, cand_count):
+    if cand_count.shape[0] == 0:
+        return PAIR_ROW
+    return PAIR_ROW + cand_count[i]
 
 
 @parallel_kernel
-def rigid_plane_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
-                         inv_inertia, rest_rel, mu_s, use_ground, gnx, gny, gnz, g_height,
-                         g_mu_s, plane, plane_mu, rest_speed, body_centre, body_quat,
-                         lam_ground, lam_plane, sweeps, scratch, depth):
-    """``sweeps`` Jacobi passes over the plane contacts of every active rigid body (module
-    docstring). Each pass computes every contact's correction from the same pose and applies
-    their mean (the normal ones, then the static-friction ones), so the result does not depend
-    on the order of the particles: a box resting on its face stays level (one Gauss–Seidel pass
-    in particle order tipped it, and it walked sideways). ``plane``/``plane_mu`` are the
-    colliders' per-particle planes (0 rows: none); ``lam_*`` accumulate each contact's normal
-    λ (kg·m) over the substep; ``scratch`` is (N, 2)."""
-    has_planes = plane.shape[0] > 0
+def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
+                        inv_inertia, rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz,
+                        g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n,
+                        cand_h, cand_count, body_s, contact_w, p, x, v, rest_speed, body_centre,
+                        body_quat, lam, sweeps, scratch, depth):
+    """``sweeps`` Jacobi passes over the contacts of every active rigid body (module docstring):
+    the ground, its collider planes and its pair contacts with other bodies. Each pass computes
+    every contact's correction from the same pose and applies their mean (the normal ones, then
+    the static-friction ones), so the result does not depend on the order of the particles: a
+    box resting on its face stays level (one Gauss–Seidel pass in particle order tipped it, and
+    it walked sideways). A pair contact with particle j takes Δλ = C / (w + w_j) (w_j the
+    other side's inverse mass), as two-body XPBD: the other side moves by its own share in its
+    own pass (a soft particle in :func:`.contacts.pair_contacts`, another rigid body here), and
+    reads positions only (``p`` of the others is not written here: the driver calls this once
+    per pass and moves the rigid particles to their new poses in between, so every body sees
+    the others where they went). ``lam`` (N, R) accumulates each contact's normal λ (kg·m) over
+    the substep, ``depth`` the deepest penetration; ``scratch`` is (N, R); ``v`` holds the
+    velocities before the solve (gravity included) for telling impacts from resting contacts."""
     for b in prange(body_ptr.shape[0] - 1):
         if not body_active[b]:
             continue
         inv_mass = 1.0 / body_mass[b]
         lo, hi = body_ptr[b], body_ptr[b + 1]
-        for i in range(lo, hi):
-            depth[i] = 0.0
+        rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         for _sweep in range(sweeps):
             # normal corrections
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
-            rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
             for i in range(lo, hi):
-                for side in range(2):
-                    scratch[i, side] = 0.0
-                    if side == 0:
-                        if not use_ground:
-                            continue
-                        nx, ny, nz, height = gnx, gny, gnz, g_height
-                    else:
-                        if not (has_planes and math.isfinite(plane[i, 3])):
-                            continue
-                        nx, ny, nz, height = plane[i, 0], plane[i, 1], plane[i, 2], plane[i, 3]
-                    rx, ry, rz, above, rot = _lever(body_centre, body_quat, rest_rel, shape, b, i,
-                                                    nx, ny, nz)
-                    pen = height - above
+                for k in range(_row_count(i, cand_count)):
+                    scratch[i, k] = 0.0
+                    found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
+                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v,
+                        mu_s, mu_k, bounce, shape)
+                    if not found or (j >= 0 and body_s[j] == b):
+                        continue
+                    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                    pen = level - (nx * cx + ny * cy + nz * cz)
                     if not pen > 0.0:
                         continue
+                    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+                    rx = sx - body_centre[b, 0]
+                    ry = sy - body_centre[b, 1]
+                    rz = sz - body_centre[b, 2]
                     depth[i] = max(depth[i], pen)
-                    dl = pen / _generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry, rz,
-                                                         nx, ny, nz)
-                    scratch[i, side] = dl
+                    dl = pen / (_generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry, rz,
+                                                          nx, ny, nz) + w_o)
+                    scratch[i, k] = dl
                     count += 1
                     px += dl * nx
                     py += dl * ny
@@ -206,33 +219,27 @@ def rigid_plane_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, bod
             _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                    px, py, pz, mx, my, mz, scale)
             for i in range(lo, hi):
-                lam_ground[i] += scale * scratch[i, 0]
-                if has_planes:
-                    lam_plane[i] += scale * scratch[i, 1]
-            # static friction of resting contacts (impacts: see rigid_plane_velocities)
+                for k in range(_row_count(i, cand_count)):
+                    lam[i, k] += scale * scratch[i, k]
+            # static friction of resting contacts (impacts: see rigid_body_velocities)
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
             for i in range(lo, hi):
-                for side in range(2):
-                    if side == 0:
-                        if not (use_ground and lam_ground[i] > 0.0):
-                            continue
-                        nx, ny, nz, mu, lam = gnx, gny, gnz, 0.5 * (mu_s[i] + g_mu_s), lam_ground[i]
-                    else:
-                        if not (has_planes and lam_plane[i] > 0.0):
-                            continue
-                        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-                        mu, lam = 0.5 * (mu_s[i] + plane_mu[i, 0]), lam_plane[i]
-                    if not mu > 0.0:
+                for k in range(_row_count(i, cand_count)):
+                    if not lam[i, k] > 0.0:
                         continue
-                    rx, ry, rz, above, rot = _lever(body_centre, body_quat, rest_rel, shape, b, i,
-                                                    nx, ny, nz)
-                    if _approach(pre_v, pre_w, b, rx, ry, rz, nx, ny, nz) < -rest_speed:
+                    found, nx, ny, nz, level, w_o, j, ms, _mk, _e = _row(
+                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v,
+                        mu_s, mu_k, bounce, shape)
+                    if not (found and ms > 0.0):
                         continue
-                    # each contact's share of a mean correction is 1/count of its own
-                    fx, fy, fz, rx, ry, rz = _static_friction(body_centre, body_quat, rest_rel, t0,
-                                                              q0, shape, inv_mass, inv_inertia, b,
-                                                              i, nx, ny, nz, mu * normal_count, lam)
+                    if j >= 0 and body_s[j] == b:
+                        continue
+                    fx, fy, fz, rx, ry, rz, rot = _static_friction(
+                        body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b,
+                        i, nx, ny, nz, ms * normal_count, lam[i, k], pre_v, pre_w, rest_speed,
+                        j, w_o, p, x, v)
                     if fx == 0.0 and fy == 0.0 and fz == 0.0:
                         continue
                     count += 1
@@ -248,54 +255,114 @@ def rigid_plane_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, bod
 
 
 @kernel
-def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass, inv_i, i,
-                      nx, ny, nz, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0, acc, row):
-    """One sequential-impulse update of contact i on the body velocity ``vel[b]`` = (V, Ω).
+def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, i,
+                     nx, ny, nz, mu_s, lam, pre_v, pre_w, rest_speed, j, w_o, p, x, v):
+    """Impulse (and lever arm, rotation) that undoes the tangential motion of contact i over
+    the substep relative to the other side (nothing for a plane, particle j's p − x for a pair)
+    if the contact is resting and the impulse is within μ_s λ; else zeros. The motion of the
+    body-fixed material point now at the support point s is s − (T₀ + R₀ Rᵀ r) (Müller et al.
+    2020, eq. 27)."""
+    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+    rx = sx - body_centre[b, 0]
+    ry = sy - body_centre[b, 1]
+    rz = sz - body_centre[b, 2]
+    ux, uy, uz = _approach_velocity(pre_v, pre_w, b, rx, ry, rz)
+    if j >= 0:
+        ux -= v[j, 0]
+        uy -= v[j, 1]
+        uz -= v[j, 2]
+    if ux * nx + uy * ny + uz * nz < -rest_speed:
+        return 0.0, 0.0, 0.0, rx, ry, rz, rot  # an impact: its friction is the velocity pass's
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    lx = r00 * rx + r10 * ry + r20 * rz
+    ly = r01 * rx + r11 * ry + r21 * rz
+    lz = r02 * rx + r12 * ry + r22 * rz
+    o00, o01, o02, o10, o11, o12, o20, o21, o22 = quat_to_mat(q0[b, 0], q0[b, 1], q0[b, 2], q0[b, 3])
+    dx = sx - (t0[b, 0] + o00 * lx + o01 * ly + o02 * lz)
+    dy = sy - (t0[b, 1] + o10 * lx + o11 * ly + o12 * lz)
+    dz = sz - (t0[b, 2] + o20 * lx + o21 * ly + o22 * lz)
+    if j >= 0:
+        dx -= p[j, 0] - x[j, 0]
+        dy -= p[j, 1] - x[j, 1]
+        dz -= p[j, 2] - x[j, 2]
+    dn = dx * nx + dy * ny + dz * nz
+    tx, ty, tz = dx - dn * nx, dy - dn * ny, dz - dn * nz
+    t = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if not t > 0.0:
+        return 0.0, 0.0, 0.0, rx, ry, rz, rot
+    ux, uy, uz = tx / t, ty / t, tz / t
+    dlt = t / (_generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o)
+    if not dlt < mu_s * lam:
+        return 0.0, 0.0, 0.0, rx, ry, rz, rot
+    return -dlt * ux, -dlt * uy, -dlt * uz, rx, ry, rz, rot
 
-    ``acc[row]`` = (J_n, J_t) holds the impulses accumulated so far (J_n ≥ 0 starts at the
-    position solve's λ/h, J_t ∈ R³ at 0): the normal one is clamped at 0 (a contact pushes,
-    never pulls); the tangential one sticks while |J_t| ≤ μ_s J_n, else is cut to μ_k J_n. Repeated over the contacts, this
-    converges to the simultaneous impact of all of them instead of an order-dependent one.
-    The target normal velocity is −e·ṽ_n for a contact that approached at ṽ_n (the body's
-    motion before the solve, at the contact's start position; 0 when resting, below
-    ``rest_speed``) and ṽ_n for one that did not (a push-out adds no speed)."""
+
+@kernel
+def _approach_velocity(pre_v, pre_w, b, rx, ry, rz):
+    """Velocity of the body's motion before the solve at lever arm r."""
+    wx, wy, wz = pre_w[b, 0], pre_w[b, 1], pre_w[b, 2]
+    return (pre_v[b, 0] + wy * rz - wz * ry, pre_v[b, 1] + wz * rx - wx * rz,
+            pre_v[b, 2] + wx * ry - wy * rx)
+
+
+@kernel
+def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass, inv_i, i,
+                      nx, ny, nz, w_o, j, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0,
+                      v_pre, v_other, acc, row):
+    """One sequential-impulse update of contact (i, row) on the body velocity ``vel[b]`` =
+    (V, Ω), relative to the other side (at rest for a plane; particle j's ``v_other`` for a
+    pair, whose own pass applies its share).
+
+    ``acc[i, row]`` = (J_n, J_t) holds the impulses accumulated so far (from 0): the normal one is clamped at 0 (a contact pushes,
+    never pulls); the tangential one sticks while |J_t| ≤ μ_s J_n, else is cut to μ_k J_n.
+    Repeated over the contacts, this converges to the simultaneous impact of all of them
+    instead of an order-dependent one. The target relative normal velocity is −e·ṽ_n for a
+    contact that approached at ṽ_n faster than ``rest_speed`` before the solve (the body's
+    motion at the contact's start position against the other side's ``v_pre``), else 0: the
+    impulse only stops an approach (a push-out adds no speed). Asking a separating contact to
+    keep its old separation speed against the other side's *new* velocity pumped a rigid box
+    pressed between two soft ones up by 50 % per substep."""
     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
     sx, sy, sz, sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
     rz = sz - body_centre[b, 2]
-    ox = sx - cx + x0[i, 0] - t0[b, 0]
-    oy = sy - cy + x0[i, 1] - t0[b, 1]
-    oz = sz - cz + x0[i, 2] - t0[b, 2]
-    wx, wy, wz = pre_w[b, 0], pre_w[b, 1], pre_w[b, 2]
-    un = ((pre_v[b, 0] + wy * oz - wz * oy) * nx + (pre_v[b, 1] + wz * ox - wx * oz) * ny
-          + (pre_v[b, 2] + wx * oy - wy * ox) * nz)
-    target = un
-    if un < 0.0:
-        target = 0.0 if -un <= rest_speed else -e * un
-    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry
-    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz
-    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx
+    ax, ay, az = _approach_velocity(pre_v, pre_w, b, sx - cx + x0[i, 0] - t0[b, 0],
+                                    sy - cy + x0[i, 1] - t0[b, 1], sz - cz + x0[i, 2] - t0[b, 2])
+    ox, oy, oz = 0.0, 0.0, 0.0
+    if j >= 0:
+        ax -= v_pre[j, 0]
+        ay -= v_pre[j, 1]
+        az -= v_pre[j, 2]
+        ox, oy, oz = v_other[j, 0], v_other[j, 1], v_other[j, 2]
+    un = ax * nx + ay * ny + az * nz
+    target = 0.0
+    if -un > rest_speed:
+        target = -e * un
+    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry - ox
+    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz - oy
+    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx - oz
     vn = vx * nx + vy * ny + vz * nz
-    wn = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz)
-    jn_old = acc[row, 0]
+    wn = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz) + w_o
+    jn_old = acc[i, row, 0]
     jn = max(jn_old + (target - vn) / wn, 0.0)
-    acc[row, 0] = jn
+    acc[i, row, 0] = jn
     d = jn - jn_old
     if d != 0.0:
         _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, d * nx, d * ny, d * nz)
     if not (mu_k > 0.0 or mu_s > 0.0):
         return
-    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry
-    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz
-    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx
+    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry - ox
+    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz - oy
+    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx - oz
     vn = vx * nx + vy * ny + vz * nz
     tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
     vt = math.sqrt(tx * tx + ty * ty + tz * tz)
-    jx, jy, jz = acc[row, 1], acc[row, 2], acc[row, 3]
+    jx, jy, jz = acc[i, row, 1], acc[i, row, 2], acc[i, row, 3]
     if vt > 0.0:
         ux, uy, uz = tx / vt, ty / vt, tz / vt
-        wt = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz)
+        wt = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o
         k = vt / wt
         jx -= k * ux
         jy -= k * uy
@@ -306,10 +373,10 @@ def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
         jx *= f
         jy *= f
         jz *= f
-    dx, dy, dz = jx - acc[row, 1], jy - acc[row, 2], jz - acc[row, 3]
-    acc[row, 1] = jx
-    acc[row, 2] = jy
-    acc[row, 3] = jz
+    dx, dy, dz = jx - acc[i, row, 1], jy - acc[i, row, 2], jz - acc[i, row, 3]
+    acc[i, row, 1] = jx
+    acc[i, row, 2] = jy
+    acc[i, row, 3] = jz
     if dx != 0.0 or dy != 0.0 or dz != 0.0:
         _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, dx, dy, dz)
 
@@ -329,56 +396,61 @@ def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz
 
 
 @parallel_kernel
-def rigid_plane_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_mass, inv_inertia,
-                           rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_mu_s, g_mu_k,
-                           g_bounce,
-                           plane, plane_mu, body_centre, body_quat, t0, q0, pre_v, pre_w, inv_h,
-                           rest_speed, lam_ground, lam_plane, sweeps, acc, vel):
-    """Velocity pass of the rigid plane contacts (module docstring): bodies with a contact this
-    substep get V = ΔT/h and Ω from Δq, then each contact's dynamic friction and restitution
-    in order, and their particles v_i = V + Ω × (x_i − T), ω_i = Ω. ``x0`` are the positions at
-    the substep's start, ``t0``/``q0`` the body poses there, ``pre_*`` the body velocities
-    before the solve (gravity included). ``sweeps`` passes over the contacts; ``acc`` (N, 8)
-    and ``vel`` (B, 6) are scratch."""
-    has_planes = plane.shape[0] > 0
+def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_mass, inv_inertia,
+                          rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s,
+                          g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
+                          body_s, contact_w, v_pre, v_other, body_centre, body_quat, t0, q0, pre_v,
+                          pre_w, inv_h, rest_speed, lam, sweeps, first, active, acc, vel):
+    """Velocity pass of the rigid-body contacts (module docstring): bodies with a contact this
+    substep get V = ΔT/h and Ω from Δq, then ``sweeps`` sequential-impulse passes of every
+    contact's restitution and Coulomb friction, and their particles v_i = V + Ω × (x_i − T),
+    ω_i = Ω. ``x0`` are the positions at the substep's start, ``t0``/``q0`` the body poses
+    there, ``pre_*`` the body velocities before the solve (gravity included), ``v_pre`` every
+    particle's velocity before the solve and ``v_other`` after it (a copy: the other bodies'
+    rows are read, never the ones being written). The driver calls it a few times, refreshing
+    ``v_other`` in between so that two rigid bodies in contact see each other's new velocity;
+    ``first`` starts the body velocities ``vel`` (B, 6) from the velocities before the solve
+    and the accumulated impulses ``acc`` (N, R, 4) from 0; ``active`` (N·R,) is scratch."""
     for b in prange(body_ptr.shape[0] - 1):
         if not body_active[b]:
             continue
-        touching = False
+        # the body's closed contacts, listed in its own segment of ``active`` (R rows per
+        # particle fit), so the sweeps visit only them
+        rows = lam.shape[1]
+        base = body_ptr[b] * rows
+        count = 0
         for i in range(body_ptr[b], body_ptr[b + 1]):
-            if lam_ground[i] > 0.0 or (has_planes and lam_plane[i] > 0.0):
-                touching = True
-                break
-        if not touching:
+            for k in range(_row_count(i, cand_count)):
+                if lam[i, k] > 0.0:
+                    active[base + count] = i * rows + k
+                    count += 1
+        if count == 0:
             continue
         inv_mass = 1.0 / body_mass[b]
-        for k in range(3):
-            vel[b, k] = (body_centre[b, k] - t0[b, k]) * inv_h
-        wx, wy, wz = angular_velocity_from(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2],
-                                           body_quat[b, 3], q0[b, 0], q0[b, 1], q0[b, 2], q0[b, 3],
-                                           inv_h)
-        vel[b, 3] = wx
-        vel[b, 4] = wy
-        vel[b, 5] = wz
-        for i in range(body_ptr[b], body_ptr[b + 1]):
-            acc[i, 0] = lam_ground[i] * inv_h
-            acc[i, 4] = lam_plane[i] * inv_h if has_planes else 0.0
-            for k in (1, 2, 3, 5, 6, 7):
-                acc[i, k] = 0.0
-        for _sweep in range(sweeps):
+        if first:
+            # from the velocity before the solve: the position solve's push-out moves the body
+            # but gives it no speed (split impulses), so an old overlap pushed out in one short
+            # substep cannot fire bodies apart
+            for k in range(3):
+                vel[b, k] = pre_v[b, k]
+                vel[b, 3 + k] = pre_w[b, k]
             for i in range(body_ptr[b], body_ptr[b + 1]):
-                if use_ground and lam_ground[i] > 0.0:
-                    _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
-                                      inv_inertia, i, gnx, gny, gnz, 0.5 * (mu_s[i] + g_mu_s),
-                                      0.5 * (mu_k[i] + g_mu_k),
-                                      0.5 * (bounce[i] + g_bounce), rest_speed, pre_v, pre_w, x0,
-                                      t0, acc[:, 0:4], i)
-                if has_planes and lam_plane[i] > 0.0:
-                    _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
-                                      inv_inertia, i, plane[i, 0], plane[i, 1], plane[i, 2],
-                                      0.5 * (mu_s[i] + plane_mu[i, 0]),
-                                      0.5 * (mu_k[i] + plane_mu[i, 1]), 0.5 * bounce[i],
-                                      rest_speed, pre_v, pre_w, x0, t0, acc[:, 4:8], i)
+                for k in range(_row_count(i, cand_count)):
+                    acc[i, k, 0] = 0.0
+                    acc[i, k, 1] = 0.0
+                    acc[i, k, 2] = 0.0
+                    acc[i, k, 3] = 0.0
+        for _sweep in range(sweeps):
+            for a in range(base, base + count):
+                i = active[a] // rows
+                k = active[a] - i * rows
+                found, nx, ny, nz, level, w_o, j, ms, mk, e = _row(
+                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, x, x0,
+                    v_other, mu_s, mu_k, bounce, shape)
+                _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
+                                  inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
+                                  pre_v, pre_w, x0, t0, v_pre, v_other, acc, k)
         wx, wy, wz = vel[b, 3], vel[b, 4], vel[b, 5]
         for i in range(body_ptr[b], body_ptr[b + 1]):
             rx = x[i, 0] - body_centre[b, 0]

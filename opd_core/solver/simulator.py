@@ -41,8 +41,11 @@ from .model import HEAVY, Model
 
 #: Models smaller than this run single-threaded (see :meth:`Simulator.step`).
 SERIAL_BELOW = 16384
-#: Fraction of an old self-contact overlap pushed out per substep (see contacts.pair_contacts).
+#: Fraction of an old self-contact overlap pushed out per ``SELF_RELAX_STEP`` of simulated time
+#: (see contacts.pair_contacts); a substep h pushes 1 − (1 − SELF_RELAX)^(h / SELF_RELAX_STEP),
+#: a rate, so the motion converges as substeps shrink (a fixed fraction per substep did not).
 SELF_RELAX = 0.05
+SELF_RELAX_STEP = 1.0 / 288.0
 #: Same-body pairs closer at rest than this × their bounding radii never self-collide.
 SELF_EXCLUSION = 2.0
 #: Weight (× the body's mass) of a pinned particle in the whole-body fit of a soft body: the
@@ -57,9 +60,13 @@ BODY_GOAL_WEIGHT = 0.2
 #: warm start (the first particle's orientation) can be far from a bent body's best rotation,
 #: and one fit per body per iteration is cheap.
 BODY_ROTATION_ITERATIONS = 8
-#: Sequential-impulse sweeps over a rigid body's plane contacts in the velocity pass
-#: (rigid_contacts.rigid_plane_velocities): enough for a face landing flat to share its impact.
-RIGID_VELOCITY_SWEEPS = 8
+#: Sequential-impulse sweeps over a rigid body's contacts in the velocity pass
+#: (rigid_contacts.rigid_body_velocities): a box resting on its face keeps 1e-10 m/s (8: 1e-6,
+#: enough to creep 20 µm in 2 s), and a face landing flat shares its impact.
+RIGID_VELOCITY_SWEEPS = 16
+#: Rounds of the velocity pass between rigid bodies in contact, each seeing the others' latest
+#: velocities (× RIGID_VELOCITY_SWEEPS sweeps over a body's own contacts).
+RIGID_VELOCITY_ROUNDS = 4
 #: Gauss–Seidel passes over a rigid body's plane contacts per iteration (rigid_contacts): one
 #: pass lets the contact order tip a body resting on a face.
 RIGID_POSITION_SWEEPS = 4
@@ -67,6 +74,11 @@ RIGID_POSITION_SWEEPS = 4
 CONTACT_SWEEPS = 2
 from .settings import SolverSettings, compliance_ratio, damping_per_substep
 from .state import State
+
+
+def self_relax_per_substep(h: float) -> float:
+    """Fraction of an old self-contact overlap pushed out in one substep of length h."""
+    return 1.0 - (1.0 - SELF_RELAX) ** (h / SELF_RELAX_STEP)
 
 
 @dataclass
@@ -105,6 +117,8 @@ class Simulator:
         self.uses_damping = bool(np.any(self.damping_factor > 0.0))
         g = np.asarray(s.gravity, dtype=np.float64)
         self.rest_threshold = 2.0 * float(np.linalg.norm(g)) * self.h * self.h
+        self.self_relax = self_relax_per_substep(self.h)
+        self.rest_speed = 2.0 * float(np.linalg.norm(g)) * self.h
         # buffers (solver order)
         z = np.zeros
         self.x, self.v, self.q, self.omega = z((n, 3)), z((n, 3)), z((n, 4)), z((n, 3))
@@ -153,28 +167,35 @@ class Simulator:
             self.body_motion = z((nb, 9))
             self.damp_active = self.damping_factor > 0.0
             self.x_mid = z((n, 3))
+        if model.uses_pairs or model.uses_rigid_contacts:
+            self.v_other = z((n, 3))
         if model.uses_colliders:
             self.collider_plane = z((n, 4))
             self.collider_mu = z((n, 2))
             self.collider_margin = 0.1 * float(model.bound_s.mean())
         if model.uses_ground:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
-        if model.uses_ground or model.uses_colliders:
+        if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre = z((n, 3))
             self.rest_flag = np.zeros(n, dtype=np.bool_)
-            self.rest_speed = 2.0 * float(np.linalg.norm(g)) * self.h
             self.refit_sums = z((model.chunk_start.shape[0], 16))
             self.refit_motion = z((nb, 9))
-        if model.uses_rigid_planes:
-            self.lam_ground, self.lam_plane, self.depth_rigid = z(n), z(n), z(n)
+        if model.uses_rigid_contacts:
+            rows = RC.PAIR_ROW + (s.contact_capacity if model.uses_pairs else 0)
+            self.contact_lam, self.contact_scratch = z((n, rows)), z((n, rows))
+            self.impulses = z((n, rows, 4))
+            self.active_rows = np.zeros(n * rows, dtype=np.int64)
+            self.depth_rigid = z(n)
             self.x0 = z((n, 3))
             self.t0, self.q0 = z((nb, 3)), z((nb, 4))
             self.pre_v, self.pre_w = z((nb, 3)), z((nb, 3))
             self.body_vel = z((nb, 6))
-            self.impulses = z((n, 8))
-            self.plane_scratch = z((n, 2))
             self.no_planes = z((0, 4))
             self.no_plane_mu = z((0, 2))
+            self.no_cand_j = np.zeros((0, 1), dtype=np.int64)
+            self.no_cand_n = z((0, 1, 3))
+            self.no_cand_h = z((0, 1))
+            self.no_cand_count = np.zeros(0, dtype=np.int64)
         self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
 
     # ------------------------------------------------------------------ public
@@ -232,7 +253,7 @@ class Simulator:
         stats.potential_energy = potential
         stats.max_penetration = float(max(self.depth_ground.max(), self.depth_pairs.max(),
                                           self.depth_colliders.max()))
-        if model.uses_rigid_planes:
+        if model.uses_rigid_contacts:
             stats.max_penetration = max(stats.max_penetration, float(self.depth_rigid.max()))
         if model.uses_soft:
             r = self.residual[model.soft_s]
@@ -272,13 +293,12 @@ class Simulator:
         if contacts or self.uses_damping or model.uses_soft:
             I.shape_matrices(q, model.radii_s, self.shape)
         self._body_spin()
-        if model.uses_rigid_planes:
+        if model.uses_rigid_contacts:
             first = model.body_ptr_s[:-1]
             self.x0[:] = x
             self.t0[:] = self.body_centre
             self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
-            self.lam_ground[:] = 0.0
-            self.lam_plane[:] = 0.0
+            self.contact_lam[:] = 0.0
             self.depth_rigid[:] = 0.0
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
                   model.body_s, self.spin_on, self.spin_centre, self.spin)
@@ -286,7 +306,7 @@ class Simulator:
             for _k, idx, target in model.pin_groups:
                 if target is not None:
                     p[idx] = np.asarray(target(t0 + h), dtype=np.float64).reshape(-1, 3)
-        if model.uses_rigid_planes:
+        if model.uses_rigid_contacts:
             # each body's velocity before the solve (gravity included), from its first particle
             first = model.body_ptr_s[:-1]
             self.pre_w[:] = omega[first]
@@ -334,13 +354,14 @@ class Simulator:
                 g = model.ground
                 nx, ny, nz = self.ground_n
                 C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
-                                  nx, ny, nz, g.height, self.dp, self.depth_ground)
+                                  nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground)
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
             if model.uses_colliders:
-                CO.collider_contacts(p, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
-                                     self.collider_plane, self.dp, self.depth_colliders)
+                CO.collider_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
+                                     self.collider_plane, self.self_relax, self.dp,
+                                     self.depth_colliders)
                 if model.uses_friction:
                     CO.collider_friction(p, x, self.dp, model.soft_s, self.depth_colliders,
                                          model.mu_s_s, model.mu_k_s, self.collider_plane,
@@ -349,24 +370,32 @@ class Simulator:
                 C.pair_contacts(p, x, self.dp, self.cand_j, self.cand_n, self.cand_h,
                                 self.cand_count, model.contact_w_s, model.body_s, model.bounce_s,
                                 model.mu_s_s, model.mu_k_s, self.rest_threshold,
-                                model.uses_friction, CONTACT_SWEEPS, SELF_RELAX, self.depth_pairs)
+                                model.uses_friction, CONTACT_SWEEPS, self.self_relax,
+                                model.planar_s, self.depth_pairs)
                 if model.uses_soft:
                     SM.apply_soft_corrections(p, self.dp, model.soft_s)
             if model.uses_rigid:
                 if not contacts:
                     self.dp[:] = 0.0
                 self._rigid_fit(p)
-                if model.uses_rigid_planes:
-                    self._rigid_planes()
+                if model.uses_rigid_contacts:
+                    self._rigid_contacts()
                 SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.rigid_s, self.body_centre, self.body_quat)
-        if model.uses_ground or model.uses_colliders:
+        if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre[:] = v
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
         if model.uses_ground or model.uses_colliders:
             self._ground_restitution()
-        if model.uses_rigid_planes:
-            self._rigid_plane_velocities()
+        if model.uses_pairs:
+            # the pair push-out of particles gives no speed (before the rigid bodies' pass,
+            # which then sees the particles' final velocities)
+            self.v_other[:] = v
+            C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
+                              self.cand_h, self.cand_count, model.contact_w_s, model.bounce_s,
+                              self.rest_speed, model.planar_s, v)
+        if model.uses_rigid_contacts:
+            self._rigid_contact_velocities()
         if self.uses_damping:
             # about the substep's midpoints: there the chord velocity (p − x)/h of a rigid
             # rotation is exactly a rigid field ω' × r, so damping leaves a spin untouched
@@ -389,31 +418,46 @@ class Simulator:
             return (True, *self.ground_n, g.height, g.static_friction, g.dynamic_friction, g.bounce)
         return (False, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
 
-    def _rigid_planes(self) -> None:
-        """Plane contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
+    def _contact_tables(self):
         model = self.model
-        use_g, nx, ny, nz, height, mu_s, _mu_k, _e = self._plane_args()
-        plane = self.collider_plane if model.uses_colliders else self.no_planes
-        plane_mu = self.collider_mu if model.uses_colliders else self.no_plane_mu
-        RC.rigid_plane_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
-                                model.body_ptr_s, model.body_planar, model.body_mass,
-                                model.body_inv_inertia, model.rest_rel_s, model.mu_s_s, use_g,
-                                nx, ny, nz, height, mu_s, plane, plane_mu, self.rest_speed,
-                                self.body_centre, self.body_quat, self.lam_ground, self.lam_plane,
-                                RIGID_POSITION_SWEEPS, self.plane_scratch, self.depth_rigid)
+        planes = ((self.collider_plane, self.collider_mu) if model.uses_colliders
+                  else (self.no_planes, self.no_plane_mu))
+        pairs = ((self.cand_j, self.cand_n, self.cand_h, self.cand_count) if model.uses_pairs
+                 else (self.no_cand_j, self.no_cand_n, self.no_cand_h, self.no_cand_count))
+        return (*self._plane_args(), *planes, *pairs)
 
-    def _rigid_plane_velocities(self) -> None:
+    def _rigid_contacts(self) -> None:
+        """Contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
         model = self.model
-        use_g, nx, ny, nz, _h, mu_s, mu_k, e = self._plane_args()
-        plane = self.collider_plane if model.uses_colliders else self.no_planes
-        plane_mu = self.collider_mu if model.uses_colliders else self.no_plane_mu
-        RC.rigid_plane_velocities(self.x, self.v, self.omega, self.x0, self.shape, model.body_ptr_s,
-                                  model.body_planar, model.body_mass, model.body_inv_inertia,
-                                  model.rest_rel_s, model.mu_s_s, model.mu_k_s, model.bounce_s, use_g,
-                                  nx, ny, nz, mu_s, mu_k, e, plane, plane_mu, self.body_centre, self.body_quat,
-                                  self.t0, self.q0, self.pre_v, self.pre_w, 1.0 / self.h,
-                                  self.rest_speed, self.lam_ground, self.lam_plane,
-                                  RIGID_VELOCITY_SWEEPS, self.impulses, self.body_vel)
+        tables = self._contact_tables()
+        for _ in range(RIGID_POSITION_SWEEPS):
+            RC.rigid_body_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
+                                   model.body_ptr_s, model.body_planar, model.body_mass,
+                                   model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
+                                   model.mu_k_s, model.bounce_s, *tables, model.body_s,
+                                   model.contact_w_s, self.p, self.x, self.v, self.rest_speed,
+                                   self.body_centre, self.body_quat, self.contact_lam, 1,
+                                   self.contact_scratch, self.depth_rigid)
+            # the others see this body where it went (Jacobi between bodies, in passes)
+            if model.uses_inter_body:
+                SM.rigid_apply(self.p, self.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
+                               model.planar_s, self.body_centre, self.body_quat)
+
+    def _rigid_contact_velocities(self) -> None:
+        model = self.model
+        tables = self._contact_tables()
+        rounds = RIGID_VELOCITY_ROUNDS if model.uses_inter_body else 1
+        for k in range(rounds):
+            self.v_other[:] = self.v
+            RC.rigid_body_velocities(self.x, self.v, self.omega, self.x0, self.shape,
+                                     model.body_ptr_s, model.body_planar, model.body_mass,
+                                     model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
+                                     model.mu_k_s, model.bounce_s, *tables, model.body_s,
+                                     model.contact_w_s, self.v_pre, self.v_other,
+                                     self.body_centre, self.body_quat, self.t0, self.q0,
+                                     self.pre_v, self.pre_w, 1.0 / self.h, self.rest_speed,
+                                     self.contact_lam, RIGID_VELOCITY_SWEEPS, k == 0,
+                                     self.active_rows, self.impulses, self.body_vel)
 
     def _body_spin(self) -> None:
         """Centre and angular velocity of each body for the prediction: a rigid body's pose
