@@ -156,11 +156,40 @@ def _row_count(i, cand_count):
 
 
 @parallel_kernel
+def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx, gny, gnz,
+                             g_height, plane, cand_count, h, margin, near, near_count):
+    """The particles of each active rigid body that can touch something this substep, listed
+    in the body's own segment of ``near`` (``near_count[b]`` of them from ``body_ptr[b]``): those
+    whose ellipsoid is within twice their substep's motion plus ``margin`` of the ground, those
+    with a collider plane and those with pair candidates. The passes then visit only them (a
+    10k-particle rigid bunny on the ground touches it with a few dozen)."""
+    has_planes = plane.shape[0] > 0
+    has_pairs = cand_count.shape[0] > 0
+    for b in prange(body_ptr.shape[0] - 1):
+        near_count[b] = 0
+        if not body_active[b]:
+            continue
+        lo = body_ptr[b]
+        count = 0
+        for i in range(lo, body_ptr[b + 1]):
+            close = (has_planes and math.isfinite(plane[i, 3])) or (has_pairs and cand_count[i] > 0)
+            if not close and use_ground:
+                speed = math.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+                gap = (gnx * x[i, 0] + gny * x[i, 1] + gnz * x[i, 2] - g_height
+                       - _support(shape, i, gnx, gny, gnz))
+                close = gap < 2.0 * speed * h + margin
+            if close:
+                near[lo + count] = i
+                count += 1
+        near_count[b] = count
+
+
+@parallel_kernel
 def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
                         inv_inertia, rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz,
                         g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n,
                         cand_h, cand_count, body_s, contact_w, p, x, v, rest_speed, body_centre,
-                        body_quat, lam, sweeps, scratch, depth):
+                        body_quat, lam, sweeps, near, near_count, scratch, depth):
     """``sweeps`` Jacobi passes over the contacts of every active rigid body (module docstring):
     the ground, its collider planes and its pair contacts with other bodies. Each pass computes
     every contact's correction from the same pose and applies their mean (the normal ones, then
@@ -178,13 +207,14 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         if not body_active[b]:
             continue
         inv_mass = 1.0 / body_mass[b]
-        lo, hi = body_ptr[b], body_ptr[b + 1]
+        lo = body_ptr[b]
         rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         for _sweep in range(sweeps):
             # normal corrections
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
-            for i in range(lo, hi):
+            for a in range(lo, lo + near_count[b]):
+                i = near[a]
                 for k in range(_row_count(i, cand_count)):
                     scratch[i, k] = 0.0
                     found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
@@ -218,13 +248,15 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
             normal_count = count
             _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                    px, py, pz, mx, my, mz, scale)
-            for i in range(lo, hi):
+            for a in range(lo, lo + near_count[b]):
+                i = near[a]
                 for k in range(_row_count(i, cand_count)):
                     lam[i, k] += scale * scratch[i, k]
             # static friction of resting contacts (impacts: see rigid_body_velocities)
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
-            for i in range(lo, hi):
+            for a in range(lo, lo + near_count[b]):
+                i = near[a]
                 for k in range(_row_count(i, cand_count)):
                     if not lam[i, k] > 0.0:
                         continue
@@ -400,7 +432,8 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
                           rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s,
                           g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
                           body_s, contact_w, v_pre, v_other, body_centre, body_quat, t0, q0, pre_v,
-                          pre_w, inv_h, rest_speed, lam, sweeps, first, active, acc, vel):
+                          pre_w, inv_h, rest_speed, lam, sweeps, first, near, near_count, active,
+                          acc, vel):
     """Velocity pass of the rigid-body contacts (module docstring): bodies with a contact this
     substep get V = ΔT/h and Ω from Δq, then ``sweeps`` sequential-impulse passes of every
     contact's restitution and Coulomb friction, and their particles v_i = V + Ω × (x_i − T),
@@ -419,7 +452,8 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
         rows = lam.shape[1]
         base = body_ptr[b] * rows
         count = 0
-        for i in range(body_ptr[b], body_ptr[b + 1]):
+        for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
+            i = near[a]
             for k in range(_row_count(i, cand_count)):
                 if lam[i, k] > 0.0:
                     active[base + count] = i * rows + k

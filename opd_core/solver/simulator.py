@@ -185,6 +185,10 @@ class Simulator:
             self.contact_lam, self.contact_scratch = z((n, rows)), z((n, rows))
             self.impulses = z((n, rows, 4))
             self.active_rows = np.zeros(n * rows, dtype=np.int64)
+            self.near = np.zeros(n, dtype=np.int64)
+            self.near_count = np.zeros(nb, dtype=np.int64)
+            self.near_margin = 0.1 * float(model.bound_s.mean())
+            self._near_stale = True
             self.depth_rigid = z(n)
             self.x0 = z((n, 3))
             self.t0, self.q0 = z((nb, 3)), z((nb, 4))
@@ -300,6 +304,7 @@ class Simulator:
             self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
             self.contact_lam[:] = 0.0
             self.depth_rigid[:] = 0.0
+            self._near_stale = True  # listed once per substep, in its first iteration
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
                   model.body_s, self.spin_on, self.spin_centre, self.spin)
         if model.uses_pins:
@@ -430,6 +435,13 @@ class Simulator:
         """Contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
         model = self.model
         tables = self._contact_tables()
+        if self._near_stale:
+            use_g, nx, ny, nz, height = tables[:5]
+            RC.rigid_contact_candidates(self.x, self.v, self.shape, model.body_ptr_s,
+                                        model.body_planar, use_g, nx, ny, nz, height, tables[8],
+                                        tables[13], self.h, self.near_margin, self.near,
+                                        self.near_count)
+            self._near_stale = False
         for _ in range(RIGID_POSITION_SWEEPS):
             RC.rigid_body_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
                                    model.body_ptr_s, model.body_planar, model.body_mass,
@@ -437,7 +449,8 @@ class Simulator:
                                    model.mu_k_s, model.bounce_s, *tables, model.body_s,
                                    model.contact_w_s, self.p, self.x, self.v, self.rest_speed,
                                    self.body_centre, self.body_quat, self.contact_lam, 1,
-                                   self.contact_scratch, self.depth_rigid)
+                                   self.near, self.near_count, self.contact_scratch,
+                                   self.depth_rigid)
             # the others see this body where it went (Jacobi between bodies, in passes)
             if model.uses_inter_body:
                 SM.rigid_apply(self.p, self.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
@@ -457,7 +470,8 @@ class Simulator:
                                      self.body_centre, self.body_quat, self.t0, self.q0,
                                      self.pre_v, self.pre_w, 1.0 / self.h, self.rest_speed,
                                      self.contact_lam, RIGID_VELOCITY_SWEEPS, k == 0,
-                                     self.active_rows, self.impulses, self.body_vel)
+                                     self.near, self.near_count, self.active_rows, self.impulses,
+                                     self.body_vel)
 
     def _body_spin(self) -> None:
         """Centre and angular velocity of each body for the prediction: a rigid body's pose
