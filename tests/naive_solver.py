@@ -434,7 +434,7 @@ class NaiveSolver:
                     lam[i] += dl
                     p[i] += dl
             dp = np.zeros((n, 3))
-            depth = np.zeros(n)
+            depth = np.zeros(n) if _ == 0 else depth  # the deepest over the iterations
             if md.uses_ground:
                 gr = md.ground
                 nrm = np.asarray(gr.normal)
@@ -445,11 +445,11 @@ class NaiveSolver:
                     if d >= 0:
                         continue
                     pen = -d
-                    depth[i] = pen
+                    depth[i] = max(depth[i], pen)
                     corr = pen * nrm
                     old = gr.height + support(shapes[i], nrm) - nrm @ x[i]
                     if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
-                        corr = max(pen - (1.0 - self.self_relax) * min(old, pen), 0.0) * nrm
+                        corr = max(pen - (1.0 - self.self_relax) * old, 0.0) * nrm
                     if md.uses_friction:
                         disp = p[i] + corr - x[i]
                         tan = disp - (disp @ nrm) * nrm
@@ -474,8 +474,11 @@ class NaiveSolver:
                             c0 = nrm @ (p[i] - p[j]) - hs
                             if c0 >= 0:
                                 continue
-                            un = nrm @ ((p[i] - x[i]) - (p[j] - x[j]))
-                            c0 = max(c0, -(max(-un, 0.0) + self.self_relax * (-c0)))
+                            old = hs - nrm @ (x[i] - x[j])  # overlap at the substep's start
+                            if old > 0:
+                                c0 = min(c0 + (1.0 - self.self_relax) * old, 0.0)
+                                if c0 >= 0:
+                                    continue
                             share = wi / (wi + md.contact_w_s[j])
                             cval = c0 + nrm @ own - (1.0 - share) * c0
                             if cval < 0:

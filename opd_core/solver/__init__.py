@@ -41,26 +41,34 @@ Design, in one paragraph each (details in the module docstrings):
 
 - *Rigid at any resolution*: stiffness 1 makes a body one whole-body shape-matching cluster
   (:mod:`.shape_matching`); every iteration ends with the exact best rigid transform, so the
-  neighbour distances do not change at 1k, 10k or 100k particles. Contacts enter that fit as
-  heavy (pivot) points. Soft bodies use the per-particle clusters of the paper *and* the same
+  neighbour distances do not change at 1k, 10k or 100k particles. Pinned rigid bodies take
+  their contacts into that fit as heavy points; all others meet contacts as bodies (below).
+  Soft bodies use the per-particle clusters of the paper *and* the same
   whole-body fit as one more cluster: each soft particle is pulled toward
   (1 − w)·(mean local goal) + w·(body goal), w = ``simulator.BODY_GOAL_WEIGHT`` = 0.2. Local
   clusters alone restore a deformation spanning k particles only at a rate ∝ 1/k² (a Jacobi
   smoother), so a 400-particle bunny flattened to 50 % of its height at any stiffness.
 - *Material independent of the solver*: XPBD compliance per particle, α = 1/(m ω₀²) with
   ω₀ = √(s/(1−s))/T from the stiffness and the body's own time scale T ∝ √(its size) (Froude:
-  a scene scaled to 1 mm or 1 km behaves alike; :mod:`.settings`); damping and bounce are
-  rates / restitutions.
+  a scene scaled to 1 mm or 1 km behaves alike; :mod:`.settings`). The goal springs are
+  damped at the ratio ζ₀ = 0.5 (undamped, a 48 Hz ringing made every bake depend on the
+  substeps); damping and bounce are rates / restitutions.
 - *Prediction*: besides the exact quaternion update, every particle of an unpinned body gets
   the centripetal term of its body's rotation (:func:`.integrate.predict`), so a free spin
   keeps its angular momentum (a linear prediction lost 11 % in 0.63 s).
-- *Contacts*: ground half-space with the ellipsoid support distance; spatial hash + Minkowski
-  sum normal for particle pairs, speculative between bodies (no tunnelling), Coulomb friction
-  at position level (:mod:`.contacts`). Ground bounce is a velocity-level restitution pass
-  after the position solve (Müller et al. 2020): v_n ← e·|ṽ_n| for contacts that approached,
-  0 for resting ones, so the rebound is e² × the drop height at any substep size; a rigid body
-  refits its velocity to its changed contacts (heavy points again). Pair contacts keep the
-  position-level push-out P + e(2A − P).
+- *Contacts of particles*: ground half-space with the ellipsoid support distance; spatial
+  hash + Minkowski sum normal for particle pairs, speculative between bodies (no tunnelling),
+  Coulomb friction at position level (:mod:`.contacts`); an overlap already there at the
+  substep's start is pushed out at a rate, not at once. Velocity passes after the position
+  solve (Müller et al. 2020): ground contacts leave with v_n = e·|ṽ_n| (0 when resting), so the
+  rebound is e² × the drop height at any substep size, and a pair push-out gives no speed.
+- *Contacts of rigid bodies* (:mod:`.rigid_contacts`): XPBD rigid-body contacts against the
+  ground, colliders and other bodies with generalized inverse masses, in Jacobi passes (order
+  does not matter: a box resting on a face stays level), static friction on resting contacts;
+  then a sequential-impulse velocity pass from the velocity before the solve (push-outs give
+  no speed): restitution on impacts, Coulomb friction on the whole-substep normal impulse. A
+  frictionless ground moves a mass centre only along its normal; the motion converges as the
+  substeps shrink.
 - *Static mesh colliders*: the ground contact on a plane per particle — n from the closest
   point on the nearby triangles (a grid built once, cells of the particles' size), height n·c —
   found once per substep within the bounding radius plus the substep's motion (:mod:`.colliders`).
@@ -71,7 +79,8 @@ Design, in one paragraph each (details in the module docstrings):
 Results are bit-identical across runs and for any ``NUMBA_NUM_THREADS``: kernels gather (each
 particle reads the clusters and contacts that concern it and writes only its own row) and body
 reductions use fixed chunks summed in order. Modules: :mod:`.settings`, :mod:`.model`,
-:mod:`.state`, :mod:`.integrate`, :mod:`.shape_matching`, :mod:`.contacts`, :mod:`.linalg`,
+:mod:`.state`, :mod:`.integrate`, :mod:`.shape_matching`, :mod:`.contacts`,
+:mod:`.rigid_contacts`, :mod:`.colliders`, :mod:`.linalg`,
 :mod:`.simulator`.
 """
 

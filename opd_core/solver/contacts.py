@@ -109,8 +109,8 @@ def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
     if soft[i]:
         old = height + sup - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
         push = pen
-        if old > 0.0:
-            push = max(pen - (1.0 - relax) * min(old, pen), 0.0)
+        if old > 0.0:  # the residual (1 − relax)·old is the substep's target: idempotent
+            push = max(pen - (1.0 - relax) * old, 0.0)
         p[i, 0] += push * nx
         p[i, 1] += push * ny
         p[i, 2] += push * nz
@@ -461,11 +461,15 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
                       + nz * (p[i, 2] - p[j, 2]) - cand_h[i, c])
                 if C0 >= 0.0:
                     continue
-                # resolve the substep's approach and a part of the old overlap
-                un = (nx * ((p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0]))
-                      + ny * ((p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1]))
-                      + nz * ((p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])))
-                C0 = max(C0, -(max(-un, 0.0) + self_relax * (-C0)))
+                # resolve the substep's approach fully and an overlap already there at x only
+                # by the fraction self_relax: the residual (1 − relax)·old is a fixed target
+                # of the substep, so more iterations do not push out more
+                old = cand_h[i, c] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
+                                      + nz * (x[i, 2] - x[j, 2]))
+                if old > 0.0:
+                    C0 = min(C0 + (1.0 - self_relax) * old, 0.0)
+                    if C0 >= 0.0:
+                        continue
                 # the other side moves away by its share (1 − s)·pen in its own row
                 share = wi / (wi + contact_w[j])
                 C = C0 + nx * ox + ny * oy + nz * oz - (1.0 - share) * C0

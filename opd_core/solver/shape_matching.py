@@ -24,13 +24,12 @@ only converge to rigidity with a number of iterations that grows with the graph'
 (11 % RMS neighbour change at 10k particles, 25 % at 100k with one iteration); the whole-body
 fit is exact after every iteration at any resolution and costs one reduction per body. The
 reduction runs over fixed chunks of particles that are summed in order, so it is deterministic.
-Contacts act on a rigid body through the same fit: a particle with a contact correction dp
-enters at its corrected position p + dp with a weight of ``heavy`` (10⁶) × the body's mass, like
-a pinned particle. Consistent contacts are then met exactly (a box resting on its face does not
-sink, static friction does not creep), and a single contact becomes a pivot: the least-squares
-rotation about it is, linearised, the one that conserves the angular momentum about the contact
-point, so bodies tip over, roll and spin off corners like an inelastic rigid-body impact with
-sticking friction.
+Contacts act on a *pinned* rigid body through the same fit: a particle with a contact
+correction dp enters at its corrected position p + dp with a weight of ``heavy`` (10⁶) × the
+body's mass, like a pinned particle. Unpinned rigid bodies meet the ground, colliders and
+other bodies as bodies instead (:mod:`.rigid_contacts`): a least-squares fit to pushed-out
+particles pins each contact point, which acts like infinite friction even on a frictionless
+ground (a tilted box slid sideways by a different amount at every substep count).
 """
 
 from __future__ import annotations

@@ -12,11 +12,14 @@ One substep of length h:
 2. contacts of the substep: support shape matrices, spatial hash + narrow phase (speculative);
    each particle's contact plane on the static mesh colliders (:mod:`.colliders`);
 3. ``iterations`` times: soft shape matching (local clusters and the whole-body fit → gathered
-   XPBD goals), ground and collider contacts and friction, pair contacts and friction, then
-   the rigid fit of every rigid body (which takes its contact corrections in as a rigid-body
-   response);
-4. v = (p − x)/h, ω from the shortest arc, x = p; ground and collider restitution at velocity
-   level (rigid bodies refit their velocity); PBD damping of non-rigid motion;
+   XPBD goals), ground and collider contacts and friction of particles, pair contacts and
+   friction of particles, then the rigid fit of every rigid body and, for unpinned ones, their
+   contacts as bodies (:mod:`.rigid_contacts`: Jacobi passes, the rigid particles moved to
+   their poses between passes);
+4. v = (p − x)/h, ω from the shortest arc, x = p; velocity passes: ground and collider
+   restitution of particles, pair push-outs of particles give no speed, the rigid bodies'
+   sequential impulses (restitution, Coulomb friction) in rounds; PBD damping of non-rigid
+   motion about the substep's midpoints;
 5. stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
    :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
 """
@@ -127,6 +130,12 @@ class Simulator:
         self.moments = z((n, 9)) if model.uses_soft else z((0, 9))
         self.depth_ground, self.depth_pairs = z(n), z(n)
         self.depth_colliders = z(n)
+        # deepest contact of each particle over the substep's iterations (for the velocity
+        # pass; with one iteration the same array as the iteration's depth)
+        if self.settings.iterations > 1:
+            self.seen_ground, self.seen_colliders = z(n), z(n)
+        else:
+            self.seen_ground, self.seen_colliders = self.depth_ground, self.depth_colliders
         self.residual = z(n)
         if model.uses_soft:
             self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
@@ -327,6 +336,9 @@ class Simulator:
                                self.collider_plane, self.collider_mu)
         if model.uses_soft:
             self.lam[:] = 0.0
+        if s.iterations > 1:
+            self.seen_ground[:] = 0.0
+            self.seen_colliders[:] = 0.0
         if model.body_count:
             # warm start each body's rotation from its predicted orientation exp(ωh)·q: the
             # extraction then only has to find the small residual, and spin is not lost
@@ -360,6 +372,8 @@ class Simulator:
                 nx, ny, nz = self.ground_n
                 C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
                                   nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground)
+                if s.iterations > 1:  # the velocity pass sees contacts of any iteration
+                    np.maximum(self.seen_ground, self.depth_ground, out=self.seen_ground)
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
@@ -367,6 +381,8 @@ class Simulator:
                 CO.collider_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
                                      self.collider_plane, self.self_relax, self.dp,
                                      self.depth_colliders)
+                if s.iterations > 1:
+                    np.maximum(self.seen_colliders, self.depth_colliders, out=self.seen_colliders)
                 if model.uses_friction:
                     CO.collider_friction(p, x, self.dp, model.soft_s, self.depth_colliders,
                                          model.mu_s_s, model.mu_k_s, self.collider_plane,
@@ -496,12 +512,12 @@ class Simulator:
         flag = self.rest_flag
         if model.uses_ground:
             nx, ny, nz = self.ground_n
-            C.ground_restitution(self.v, self.v_pre, self.depth_ground, model.bounce_s, nx, ny, nz,
+            C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, nx, ny, nz,
                                  model.ground.bounce, self.rest_speed, flag)
         else:
             flag[:] = False
         if model.uses_colliders:
-            CO.collider_restitution(self.v, self.v_pre, self.depth_colliders, model.bounce_s,
+            CO.collider_restitution(self.v, self.v_pre, self.seen_colliders, model.bounce_s,
                                     self.collider_plane, self.rest_speed, flag)
         if not model.uses_rigid:
             return
