@@ -136,7 +136,8 @@ class NaiveSolver:
         for c, (j, nrm, hs) in enumerate(pairs[i] if pairs is not None else []):
             if md.body_s[j] == md.body_s[i]:
                 continue
-            rows.append((2 + c, nrm, nrm @ p[j] + hs, md.contact_w_s[j], j,
+            q = p[j] - self._dp[j] if md.soft_s[j] else p[j]  # a soft partner before its pair push
+            rows.append((2 + c, nrm, nrm @ q + hs, md.contact_w_s[j], j,
                          0.5 * (md.mu_s_s[i] + md.mu_s_s[j]), 0.5 * (md.mu_k_s[i] + md.mu_k_s[j]),
                          0.5 * (md.bounce_s[i] + md.bounce_s[j])))
         return rows
@@ -187,6 +188,11 @@ class NaiveSolver:
                 count = len(found)
                 impulse = sum(dl * nrm for _i, _row, dl, _r, nrm in found)
                 moment = sum(np.cross(r, dl * nrm) for _i, _row, dl, r, nrm in found)
+                soft = [(dl * nrm, r) for i, row, dl, r, nrm in found
+                        if row >= 2 and md.soft_s[pairs[i][row - 2][0]]]
+                if soft:
+                    self._soft_push[b, :3] += sum(f for f, _r in soft) / count / md.body_mass[b]
+                    self._soft_push[b, 3:] += inv_i @ (sum(np.cross(r, f) for f, r in soft) / count)
                 self._apply(b, centre, quat, impulse / count, moment / count, inv_i)
                 for i, row, dl, _r, _n in found:
                     lam[i, row] += dl / count
@@ -194,12 +200,13 @@ class NaiveSolver:
                 rot, rot0 = quat_to_matrix_np(quat[b]), quat_to_matrix_np(q0[b])
                 fric = []
                 for i in idx:
-                    for row, nrm, _level, w_o, j, mu_s, _mk, _e in self._rows(i, pairs, p):
-                        if not (lam[i, row] > 0 and mu_s > 0):
+                    for row, nrm, _level, w_o, j, mu_s, mu_k, _e in self._rows(i, pairs, p):
+                        soft_row = j >= 0 and md.soft_s[j]
+                        if not (lam[i, row] > 0 and (mu_s > 0 or (soft_row and mu_k > 0))):
                             continue
                         r, _c = self._lever(b, i, centre, quat, nrm)
                         rel = pre_v[b] + np.cross(pre_w[b], r) - (v[j] if j >= 0 else 0.0)
-                        if nrm @ rel < -rest_speed:
+                        if not soft_row and nrm @ rel < -rest_speed:
                             continue  # an impact: its friction is the velocity pass's
                         disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
                         if j >= 0:
@@ -210,11 +217,19 @@ class NaiveSolver:
                             continue
                         u = tan / t
                         dlt = t / (self._w(b, inv_i, r, u) + w_o)
-                        if dlt < mu_s * count * lam[i, row]:
-                            fric.append((-dlt * u, r))
+                        if not dlt < mu_s * count * lam[i, row]:
+                            if not soft_row:
+                                continue
+                            dlt = min(mu_k * count * lam[i, row], dlt)  # dynamic, soft partners
+                        fric.append((-dlt * u, r, soft_row))
                 if fric:
-                    self._apply(b, centre, quat, sum(f for f, _r in fric) / len(fric),
-                                sum(np.cross(r, f) for f, r in fric) / len(fric), inv_i)
+                    k = len(fric)
+                    soft = [(f, r) for f, r, sr in fric if sr]
+                    if soft:
+                        self._soft_push[b, :3] += sum(f for f, _r in soft) / k / md.body_mass[b]
+                        self._soft_push[b, 3:] += inv_i @ (sum(np.cross(r, f) for f, r in soft) / k)
+                    self._apply(b, centre, quat, sum(f for f, _r, _s in fric) / k,
+                                sum(np.cross(r, f) for f, r, _s in fric) / k, inv_i)
             if md.uses_inter_body:
                 for i in range(md.particle_count):
                     if md.planar_s[i]:
@@ -261,13 +276,14 @@ class NaiveSolver:
                 m = md.body_mass[b]
                 inv_i = self._inv_inertia(b, quat)
                 if rnd == 0:
-                    state[b] = [pre_v[b].copy(), pre_w[b].copy(), {}]
+                    state[b] = [pre_v[b] + self._soft_push[b, :3] / h,
+                                pre_w[b] + self._soft_push[b, 3:] / h, {}]
                 vel, om, acc = state[b]
                 for _sweep in range(RIGID_VELOCITY_SWEEPS):
                     for i in idx:
                         for row, nrm, _level, w_o, j, mu_s, mu_k, e in self._rows(i, pairs, x):
-                            if not lam[i, row] > 0:
-                                continue
+                            if not lam[i, row] > 0 or (j >= 0 and md.soft_s[j]):
+                                continue  # soft partners act through their push
                             jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
                             r, c = self._lever(b, i, centre, quat, nrm)
                             start = r + centre[b] - c + x0[i] - t0[b]
@@ -394,6 +410,7 @@ class NaiveSolver:
             pre_w = omega[first].copy()
             pre_v = v[first] - np.cross(pre_w, x0[first] - t0)
             lam_c = np.zeros((n, 2 + self.s.contact_capacity))
+            self._soft_push = np.zeros((md.body_count, 6))
             contacts = (x, v, centre, quat, t0, q0, pre_v, pre_w, lam_c, pairs)
         lam = np.zeros((n, 3))
         for b in range(md.body_count):
@@ -511,6 +528,7 @@ class NaiveSolver:
                     if md.soft_s[i]:
                         p[i] += add[i]
             if md.uses_rigid:
+                self._dp = dp
                 self.rigid_fit(p, qp, dp, centre, quat, contacts)
         new_v = (p - x) / h
         new_omega = np.zeros((n, 3))

@@ -110,7 +110,7 @@ PAIR_ROW = 2
 
 @kernel
 def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
-         cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v_other, mu_s, mu_k,
+         cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x, v_other, mu_s, mu_k,
          bounce, shape):
     """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
 
@@ -136,7 +136,14 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
         return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
     j = cand_j[i, c]
     nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-    level = nx * p[j, 0] + ny * p[j, 1] + nz * p[j, 2] + cand_h[i, c]
+    # a soft partner at its position before this iteration's pair corrections (``dp``): its
+    # own pass already took its share, this body takes the rest from the same state (Jacobi)
+    qx, qy, qz = p[j, 0], p[j, 1], p[j, 2]
+    if soft[j] and dp.shape[0] > 0:
+        qx -= dp[j, 0]
+        qy -= dp[j, 1]
+        qz -= dp[j, 2]
+    level = nx * qx + ny * qy + nz * qz + cand_h[i, c]
     return (True, nx, ny, nz, level, contact_w[j], j, 0.5 * (mu_s[i] + mu_s[j]),
             0.5 * (mu_k[i] + mu_k[j]), 0.5 * (bounce[i] + bounce[j]))
 
@@ -188,8 +195,9 @@ def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx
 def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
                         inv_inertia, rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz,
                         g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n,
-                        cand_h, cand_count, body_s, contact_w, p, x, v, rest_speed, body_centre,
-                        body_quat, lam, sweeps, near, near_count, scratch, depth):
+                        cand_h, cand_count, body_s, soft, dp, contact_w, p, x, v, rest_speed,
+                        body_centre, body_quat, lam, sweeps, near, near_count, scratch, soft_push,
+                        depth):
     """``sweeps`` Jacobi passes over the contacts of every active rigid body (module docstring):
     the ground, its collider planes and its pair contacts with other bodies. Each pass computes
     every contact's correction from the same pose and applies their mean (the normal ones, then
@@ -210,8 +218,9 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         lo = body_ptr[b]
         rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         for _sweep in range(sweeps):
-            # normal corrections
+            # normal corrections (and, apart, those against soft partners)
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
             for a in range(lo, lo + near_count[b]):
                 i = near[a]
@@ -219,8 +228,8 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     scratch[i, k] = 0.0
                     found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
                         i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v,
-                        mu_s, mu_k, bounce, shape)
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x,
+                        v, mu_s, mu_k, bounce, shape)
                     if not found or (j >= 0 and body_s[j] == b):
                         continue
                     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
@@ -242,10 +251,19 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     mx += ry * dl * nz - rz * dl * ny
                     my += rz * dl * nx - rx * dl * nz
                     mz += rx * dl * ny - ry * dl * nx
+                    if j >= 0 and soft[j]:
+                        spx += dl * nx
+                        spy += dl * ny
+                        spz += dl * nz
+                        smx += ry * dl * nz - rz * dl * ny
+                        smy += rz * dl * nx - rx * dl * nz
+                        smz += rx * dl * ny - ry * dl * nx
             if count == 0:
                 continue
             scale = 1.0 / count
             normal_count = count
+            _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz,
+                         scale)
             _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                    px, py, pz, mx, my, mz, scale)
             for a in range(lo, lo + near_count[b]):
@@ -254,24 +272,26 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     lam[i, k] += scale * scratch[i, k]
             # static friction of resting contacts (impacts: see rigid_body_velocities)
             px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             count = 0
             for a in range(lo, lo + near_count[b]):
                 i = near[a]
                 for k in range(_row_count(i, cand_count)):
                     if not lam[i, k] > 0.0:
                         continue
-                    found, nx, ny, nz, level, w_o, j, ms, _mk, _e = _row(
+                    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
                         i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, p, x, v,
-                        mu_s, mu_k, bounce, shape)
-                    if not (found and ms > 0.0):
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x,
+                        v, mu_s, mu_k, bounce, shape)
+                    soft_row = j >= 0 and soft[j]
+                    if not (found and (ms > 0.0 or (soft_row and mk > 0.0))):
                         continue
                     if j >= 0 and body_s[j] == b:
                         continue
                     fx, fy, fz, rx, ry, rz, rot = _static_friction(
                         body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b,
                         i, nx, ny, nz, ms * normal_count, lam[i, k], pre_v, pre_w, rest_speed,
-                        j, w_o, p, x, v)
+                        j, w_o, p, x, v, mk * normal_count, soft_row)
                     if fx == 0.0 and fy == 0.0 and fz == 0.0:
                         continue
                     count += 1
@@ -281,14 +301,38 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     mx += ry * fz - rz * fy
                     my += rz * fx - rx * fz
                     mz += rx * fy - ry * fx
+                    if j >= 0 and soft[j]:
+                        spx += fx
+                        spy += fy
+                        spz += fz
+                        smx += ry * fz - rz * fy
+                        smy += rz * fx - rx * fz
+                        smz += rx * fy - ry * fx
             if count:
+                _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy,
+                             smz, 1.0 / count)
                 _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                        px, py, pz, mx, my, mz, 1.0 / count)
 
 
 @kernel
+def _record_push(soft_push, b, inv_mass, inv_i, rot, px, py, pz, lx, ly, lz, scale):
+    """Adds the body's displacement and rotation vector from its soft partners' corrections."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    soft_push[b, 0] += scale * px * inv_mass
+    soft_push[b, 1] += scale * py * inv_mass
+    soft_push[b, 2] += scale * pz * inv_mass
+    tx, ty, tz = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                                    scale * lx, scale * ly, scale * lz)
+    soft_push[b, 3] += tx
+    soft_push[b, 4] += ty
+    soft_push[b, 5] += tz
+
+
+@kernel
 def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, i,
-                     nx, ny, nz, mu_s, lam, pre_v, pre_w, rest_speed, j, w_o, p, x, v):
+                     nx, ny, nz, mu_s, lam, pre_v, pre_w, rest_speed, j, w_o, p, x, v, mu_k,
+                     soft_row):
     """Impulse (and lever arm, rotation) that undoes the tangential motion of contact i over
     the substep relative to the other side (nothing for a plane, particle j's p − x for a pair)
     if the contact is resting and the impulse is within μ_s λ; else zeros. The motion of the
@@ -304,7 +348,7 @@ def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, 
         ux -= v[j, 0]
         uy -= v[j, 1]
         uz -= v[j, 2]
-    if ux * nx + uy * ny + uz * nz < -rest_speed:
+    if not soft_row and ux * nx + uy * ny + uz * nz < -rest_speed:
         return 0.0, 0.0, 0.0, rx, ry, rz, rot  # an impact: its friction is the velocity pass's
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
     lx = r00 * rx + r10 * ry + r20 * rz
@@ -326,7 +370,11 @@ def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, 
     ux, uy, uz = tx / t, ty / t, tz / t
     dlt = t / (_generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o)
     if not dlt < mu_s * lam:
-        return 0.0, 0.0, 0.0, rx, ry, rz, rot
+        if not soft_row:
+            return 0.0, 0.0, 0.0, rx, ry, rz, rot
+        # a soft partner acts at position level only (see rigid_body_velocities): its
+        # dynamic friction too, Coulomb's μ_k λ against the slip
+        dlt = min(mu_k * lam, dlt)
     return -dlt * ux, -dlt * uy, -dlt * uz, rx, ry, rz, rot
 
 
@@ -431,9 +479,9 @@ def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz
 def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_mass, inv_inertia,
                           rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s,
                           g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
-                          body_s, contact_w, v_pre, v_other, body_centre, body_quat, t0, q0, pre_v,
-                          pre_w, inv_h, rest_speed, lam, sweeps, first, near, near_count, active,
-                          acc, vel):
+                          body_s, soft, dp, contact_w, v_pre, v_other, body_centre, body_quat, t0,
+                          q0, pre_v, pre_w, inv_h, rest_speed, lam, sweeps, first, near, near_count,
+                          soft_push, active, acc, vel):
     """Velocity pass of the rigid-body contacts (module docstring): bodies with a contact this
     substep get V = ΔT/h and Ω from Δq, then ``sweeps`` sequential-impulse passes of every
     contact's restitution and Coulomb friction, and their particles v_i = V + Ω × (x_i − T),
@@ -452,22 +500,28 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
         rows = lam.shape[1]
         base = body_ptr[b] * rows
         count = 0
+        touching = False
         for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
             i = near[a]
             for k in range(_row_count(i, cand_count)):
                 if lam[i, k] > 0.0:
+                    touching = True
+                    if k >= PAIR_ROW and soft[cand_j[i, k - PAIR_ROW]]:
+                        continue  # a soft partner acts through its push (see below)
                     active[base + count] = i * rows + k
                     count += 1
-        if count == 0:
+        if not touching:
             continue
         inv_mass = 1.0 / body_mass[b]
         if first:
             # from the velocity before the solve: the position solve's push-out moves the body
             # but gives it no speed (split impulses), so an old overlap pushed out in one short
             # substep cannot fire bodies apart
+            # ... except the push of soft partners: a soft particle pressed by a rigid body is
+            # one of many held by springs, and its push is how the body feels their support
             for k in range(3):
-                vel[b, k] = pre_v[b, k]
-                vel[b, 3 + k] = pre_w[b, k]
+                vel[b, k] = pre_v[b, k] + soft_push[b, k] * inv_h
+                vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
             for i in range(body_ptr[b], body_ptr[b + 1]):
                 for k in range(_row_count(i, cand_count)):
                     acc[i, k, 0] = 0.0
@@ -480,7 +534,7 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
                 k = active[a] - i * rows
                 found, nx, ny, nz, level, w_o, j, ms, mk, e = _row(
                     i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, body_s, contact_w, x, x0,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, x, x0,
                     v_other, mu_s, mu_k, bounce, shape)
                 _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,

@@ -194,6 +194,9 @@ class Simulator:
             self.contact_lam, self.contact_scratch = z((n, rows)), z((n, rows))
             self.impulses = z((n, rows, 4))
             self.active_rows = np.zeros(n * rows, dtype=np.int64)
+            self.soft_push = z((nb, 6))
+            # soft partners' pair corrections of the iteration (dp) if there are pairs
+            self._pair_dp = self.dp if model.uses_pairs and model.uses_soft else z((0, 3))
             self.near = np.zeros(n, dtype=np.int64)
             self.near_count = np.zeros(nb, dtype=np.int64)
             self.near_margin = 0.1 * float(model.bound_s.mean())
@@ -313,6 +316,7 @@ class Simulator:
             self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
             self.contact_lam[:] = 0.0
             self.depth_rigid[:] = 0.0
+            self.soft_push[:] = 0.0
             self._near_stale = True  # listed once per substep, in its first iteration
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
                   model.body_s, self.spin_on, self.spin_centre, self.spin)
@@ -463,10 +467,10 @@ class Simulator:
                                    model.body_ptr_s, model.body_planar, model.body_mass,
                                    model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
                                    model.mu_k_s, model.bounce_s, *tables, model.body_s,
-                                   model.contact_w_s, self.p, self.x, self.v, self.rest_speed,
-                                   self.body_centre, self.body_quat, self.contact_lam, 1,
-                                   self.near, self.near_count, self.contact_scratch,
-                                   self.depth_rigid)
+                                   model.soft_s, self._pair_dp, model.contact_w_s, self.p, self.x,
+                                   self.v, self.rest_speed, self.body_centre, self.body_quat,
+                                   self.contact_lam, 1, self.near, self.near_count,
+                                   self.contact_scratch, self.soft_push, self.depth_rigid)
             # the others see this body where it went (Jacobi between bodies, in passes)
             if model.uses_inter_body:
                 SM.rigid_apply(self.p, self.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
@@ -482,12 +486,13 @@ class Simulator:
                                      model.body_ptr_s, model.body_planar, model.body_mass,
                                      model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
                                      model.mu_k_s, model.bounce_s, *tables, model.body_s,
-                                     model.contact_w_s, self.v_pre, self.v_other,
+                                     model.soft_s, self._pair_dp, model.contact_w_s, self.v_pre,
+                                     self.v_other,
                                      self.body_centre, self.body_quat, self.t0, self.q0,
                                      self.pre_v, self.pre_w, 1.0 / self.h, self.rest_speed,
                                      self.contact_lam, RIGID_VELOCITY_SWEEPS, k == 0,
-                                     self.near, self.near_count, self.active_rows, self.impulses,
-                                     self.body_vel)
+                                     self.near, self.near_count, self.soft_push,
+                                     self.active_rows, self.impulses, self.body_vel)
 
     def _body_spin(self) -> None:
         """Centre and angular velocity of each body for the prediction: a rigid body's pose
