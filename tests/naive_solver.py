@@ -408,7 +408,9 @@ class NaiveSolver:
         if md.uses_rigid_contacts:
             first = md.body_ptr_s[:-1]
             pre_w = omega[first].copy()
-            pre_v = v[first] - np.cross(pre_w, x0[first] - t0)
+            pre_v = np.array([(md.m_s[md.body_ptr_s[b]:md.body_ptr_s[b + 1], None]
+                               * v[md.body_ptr_s[b]:md.body_ptr_s[b + 1]]).sum(0) / md.body_mass[b]
+                              for b in range(md.body_count)])
             lam_c = np.zeros((n, 2 + self.s.contact_capacity))
             self._soft_push = np.zeros((md.body_count, 6))
             contacts = (x, v, centre, quat, t0, q0, pre_v, pre_w, lam_c, pairs)

@@ -354,3 +354,69 @@ def test_soft_box_resting_on_the_ground_keeps_its_height():
     for f in range(48):
         sim.step(state, f)
     assert np.ptp(state.x[:, 2]) >= 0.9 * np.ptp(box.x[:, 2])
+
+
+# ---------------------------------------------------------------- rigid bodies meet contacts as bodies
+def _tilted_box(z=0.3):
+    from opd_core.quaternion import quat_multiply_np
+
+    qx = np.array([np.cos(np.radians(10)), np.sin(np.radians(10)), 0.0, 0.0])  # 20° about x
+    qy = np.array([np.cos(np.radians(5)), 0.0, np.sin(np.radians(5)), 0.0])    # 10° about y
+    return moved(G.box(4, 4, 4, 0.05), (0.0, 0.0, z), quat_multiply_np(qy, qx))
+
+
+def test_a_frictionless_ground_pushes_a_landing_rigid_body_only_along_its_normal():
+    # a tilted box lands on a corner, tips and slaps down: without friction the ground's
+    # impulses are vertical, so the mass centre keeps its horizontal position exactly (a fit to
+    # pushed-out particles pinned the contact points and slid it by a different amount at every
+    # substep count)
+    box = _tilted_box()
+    frictionless = Material(stiffness=1.0, static_friction=0.0, dynamic_friction=0.0)
+    s = SolverSettings()
+    model = Model.build([box], frictionless, s,
+                        ground=Ground(static_friction=0.0, dynamic_friction=0.0))
+    state = State.rest(model)
+    m = model.to_input_order(model.m_s)
+    c0 = (m[:, None] * state.x).sum(0) / m.sum()
+    stats = run(model, state, 24, s)
+    c = (m[:, None] * state.x).sum(0) / m.sum()
+    assert np.abs(c[:2] - c0[:2]).max() < 1e-9
+    assert c[2] < c0[2] - 0.1  # it did land
+    assert np.isfinite(stats[-1].kinetic_energy)
+
+
+def test_a_tilted_rigid_box_landing_with_friction_converges_as_substeps_double():
+    box = _tilted_box()
+    finals = []
+    for substeps in (16, 32, 64, 128):
+        s = SolverSettings(substeps=substeps)
+        model = Model.build([box], RIGID, s, ground=Ground())
+        state = State.rest(model)
+        run(model, state, 24, s)
+        finals.append(state.x.copy())
+    d = [float(np.sqrt(((finals[k] - finals[-1]) ** 2).sum(1).mean())) for k in range(3)]
+    # first order: each doubling at least ~halves the distance to the finest run
+    assert d[1] < 0.7 * d[0] and d[2] < 0.7 * d[1], d
+    assert d[2] < 0.01 * 0.2  # under 1 % of the box's size
+
+
+def test_a_rigid_box_resting_on_a_soft_box_does_not_gain_energy():
+    # the soft side takes most of a contact's push; the rigid box used to ignore what it could
+    # not see and pump energy into the pair (a stack exploded at fine substeps)
+    base = moved(G.box(3, 3, 3, 0.1), (0.0, 0.0, 0.0502))
+    top = moved(G.box(3, 3, 3, 0.1), (0.03, 0.02, 0.45))
+    for substeps in (12, 48):
+        s = SolverSettings(substeps=substeps)
+        model = Model.build([base, top], [Material(stiffness=0.9), RIGID], s, ground=Ground())
+        state = State.rest(model)
+        m = model.to_input_order(model.m_s)
+        sim = Simulator(model, s)
+        energy = []
+        for f in range(24):
+            stats = sim.step(state, f)
+            energy.append(stats.kinetic_energy + stats.potential_energy)
+        e0 = float((m * 9.81 * State.rest(model).x[:, 2]).sum())
+        assert max(energy) <= e0 * (1 + 1e-3), (substeps, e0, max(energy))
+        if substeps >= 48:  # (at 12 it creeps sideways and slides off after ~0.7 s)
+            top_z = state.x[model.object_slice(1), 2].mean()
+            assert top_z > 0.3, (substeps, top_z)  # it rests on the soft box

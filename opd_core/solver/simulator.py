@@ -325,10 +325,12 @@ class Simulator:
                 if target is not None:
                     p[idx] = np.asarray(target(t0 + h), dtype=np.float64).reshape(-1, 3)
         if model.uses_rigid_contacts:
-            # each body's velocity before the solve (gravity included), from its first particle
+            # each body's velocity before the solve (gravity included): its momentum over its
+            # mass (exact for the chord velocities of a rigid motion, where one particle's
+            # v − ω × r is not) and its particles' common spin
             first = model.body_ptr_s[:-1]
             self.pre_w[:] = omega[first]
-            self.pre_v[:] = v[first] - np.cross(self.pre_w, self.x0[first] - self.t0)
+            self.pre_v[:] = np.add.reduceat(model.m_s[:, None] * v, first, axis=0) / model.body_mass[:, None]
         lost = 0
         if model.uses_pairs:
             lost = self._find_pairs()
