@@ -82,7 +82,7 @@ class NaiveSolver:
         md = self.model
         return [k] + list(md.nbr_idx_s[md.nbr_ptr_s[k]:md.nbr_ptr_s[k + 1]])
 
-    def body_fit(self, p, dp, centre, quat, rigid):
+    def body_fit(self, p, dp, centre, quat, rigid, qp=None):
         """Weighted rigid fit of the rigid (or the soft) bodies: pinned particles, and for rigid
         bodies touching ones, weigh 1e6 × the body's mass."""
         from opd_core.solver.model import HEAVY
@@ -101,10 +101,12 @@ class NaiveSolver:
             c = (w[:, None] * target).sum(0) / w.sum()
             cb = (w[:, None] * rel).sum(0) / w.sum()
             a = ((w[:, None, None] * (target - c)[:, :, None] * (rel - cb)[:, None, :])).sum(0)
-            # every particle of the body turns with it: Σ_j (m_j/5) R₀ R̄_j D_j² R̄_jᵀ
-            r0 = quat_to_matrix_np(quat[b])
-            a = a + sum(r0 @ ellipsoid_moment(md.q_rest_s[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i])
-                        for i in idx)
+            if rigid:  # every particle of the body turns with it: Σ_j (m_j/5) R₀ R̄_j D_j² R̄_jᵀ
+                r0 = quat_to_matrix_np(quat[b])
+                a = a + sum(r0 @ ellipsoid_moment(md.q_rest_s[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i])
+                            for i in idx)
+            else:  # a soft body's particles with their own current rotations
+                a = a + sum(ellipsoid_moment(qp[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i]) for i in idx)
             from opd_core.solver.simulator import BODY_ROTATION_ITERATIONS
 
             sweeps = self.s.rotation_iterations * (1 if rigid else BODY_ROTATION_ITERATIONS)
@@ -435,7 +437,7 @@ class NaiveSolver:
                     qs[k] = extract_rotation(a, q0, s.rotation_iterations)
                     cs[k], rs[k] = c, quat_to_matrix_np(qs[k])
                 # the whole-body cluster of each soft body, from the same p
-                self.body_fit(p, np.zeros((n, 3)), centre, quat, False)
+                self.body_fit(p, np.zeros((n, 3)), centre, quat, False, qp)
                 for i in range(n):
                     if not md.soft_s[i]:
                         continue

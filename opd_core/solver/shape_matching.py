@@ -273,13 +273,17 @@ def rigid_chunk_sums(p, dp, m, pinned, rest_rel, chunk_start, chunk_end, chunk_b
 
 @kernel
 def rigid_bodies_solve(sums, body_chunk_ptr, body_rigid, body_ellipsoids, body_centre, body_quat,
-                       max_iter):
+                       max_iter, world_ellipsoids=False):
     """Sum each rigid body's chunks in order; rotation R of A = Σw(P − P̄)(B − B̄)ᵀ + E
     (Müller et al. 2016) and the pose T = T₀ + P̄ − R B̄, so that p_i = T + R r̄_i.
 
     All particles of a rigid body share its rotation R₀ (the warm start), so their ellipsoid
     terms sum to E = R₀ Σ_j (m_j/5) R(q̄_j) diag(a², b², c²) R(q̄_j)ᵀ = R₀ S̄, with S̄ =
-    ``body_ellipsoids`` precomputed: no per-particle pass."""
+    ``body_ellipsoids`` precomputed: no per-particle pass. The particles of a soft body turn
+    on their own: ``world_ellipsoids`` = True takes ``body_ellipsoids`` as E itself,
+    Σ_j (m_j/5) R(q_j) D_j² R(q̄_j)ᵀ with their current rotations. (R₀ S̄ there pulled the fit
+    toward its warm start, the first particle's orientation: a soft body on the ground kept
+    rocking, and one and two iterations per substep gave motions 30 % of its size apart.)"""
     s = [0.0] * NSUM
     for b in range(body_chunk_ptr.shape[0] - 1):
         if not body_rigid[b]:
@@ -294,8 +298,11 @@ def rigid_bodies_solve(sums, body_chunk_ptr, body_rigid, body_ellipsoids, body_c
         bx, by, bz = s[4] * inv_w, s[5] * inv_w, s[6] * inv_w
         w = s[0]
         e = body_ellipsoids
-        o00, o01, o02, o10, o11, o12, o20, o21, o22 = quat_to_mat(
-            body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
+        if world_ellipsoids:
+            o00, o01, o02, o10, o11, o12, o20, o21, o22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        else:
+            o00, o01, o02, o10, o11, o12, o20, o21, o22 = quat_to_mat(
+                body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
         qw, qx, qy, qz = extract_rotation(
             s[7] - w * px * bx + o00 * e[b, 0, 0] + o01 * e[b, 1, 0] + o02 * e[b, 2, 0],
             s[8] - w * px * by + o00 * e[b, 0, 1] + o01 * e[b, 1, 1] + o02 * e[b, 2, 1],

@@ -128,6 +128,10 @@ class Simulator:
         self.p, self.qp = z((n, 3)), z((n, 4))
         self.dp = z((n, 3))
         self.moments = z((n, 9)) if model.uses_soft else z((0, 9))
+        if model.uses_soft:
+            self.moments_m = z((n, 9))
+            self._cluster_count = (np.diff(model.nbr_ptr_s) + 1.0)[:, None]
+            self.soft_ellipsoids = z((model.body_count, 3, 3))
         self.depth_ground, self.depth_pairs = z(n), z(n)
         self.depth_colliders = z(n)
         # deepest contact of each particle over the substep's iterations (for the velocity
@@ -363,9 +367,14 @@ class Simulator:
                                     model.chunk_start, model.chunk_end, model.chunk_body,
                                     self.body_soft, model.body_mass, SOFT_PIN_WEIGHT,
                                     self.body_centre, self.chunk_sums, False)
+                # the particles' ellipsoid terms with their current rotations, m_j/5 = (deg_j + 1)
+                # × the cluster weight in ``moments``; summed per body in order (deterministic)
+                np.multiply(self.moments, self._cluster_count, out=self.moments_m)
+                self.soft_ellipsoids[:] = np.add.reduceat(self.moments_m, model.body_ptr_s[:-1],
+                                                          axis=0).reshape(-1, 3, 3)
                 SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, self.body_soft,
-                                      model.body_ellipsoids, self.body_centre, self.body_quat,
-                                      BODY_ROTATION_ITERATIONS * s.rotation_iterations)
+                                      self.soft_ellipsoids, self.body_centre, self.body_quat,
+                                      BODY_ROTATION_ITERATIONS * s.rotation_iterations, True)
                 SM.gather_goals(p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot,
                                 self.quat, model.cluster_rest_centre_s, model.nbr_ptr_s,
                                 model.nbr_idx_s, model.soft_s, model.inv_m_s, self.beta_s,
