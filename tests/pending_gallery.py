@@ -15,12 +15,6 @@ from test_gallery import (bounce_runs, damping_runs, ducks_runs, friction_runs, 
                           stiffness_runs, timestep_runs)
 
 
-def test_body_at_rest_comes_to_rest(bounce_runs):
-    """A soft box released at rest just above the ground (bounce 0) settles: after 0.75 s no
-    particle moves faster than 1 cm/s."""
-    m = gallery.measure_bounce(bounce_runs)[bounce_runs[2].label]
-    assert m["resting_max_speed_last_half"] < 0.01, m
-
 def test_soft_body_recovers_its_shape(stiffness_runs):
     """The soft bunny deforms on landing and then recovers: at the end its shape error is at most
     half of the landing peak (the peak within 0.5 s of touching the ground)."""

@@ -99,6 +99,13 @@ def test_bounce_orders_rebounds_without_nan(bounce_runs):
         assert m[label]["resting_max_speed"] < 0.5, label
 
 
+def test_body_at_rest_comes_to_rest(bounce_runs):
+    """A soft box released at rest just above the ground (bounce 0) settles: after 0.75 s no
+    particle moves faster than 1 cm/s."""
+    m = gallery.measure_bounce(bounce_runs)[bounce_runs[2].label]
+    assert m["resting_max_speed_last_half"] < 0.01, m
+
+
 # --------------------------------------------------------------------------- stiffness
 def test_stiffness_soft_deforms_rigid_stays_rigid(stiffness_runs):
     """Seed: stiffness 0.005 "a soft body", 1 "a rigid body". The soft bunny deforms visibly on
