@@ -197,3 +197,18 @@ def add_particle_momentum(out, c, i, ref, mi, x, v, omega, shape):
     out[c, 13] += mi * ry * ry + e * shape[i, 3]
     out[c, 14] += mi * ry * rz + e * shape[i, 4]
     out[c, 15] += mi * rz * rz + e * shape[i, 5]
+
+
+@kernel
+def set_rigid_velocity(v, omega, x, i, cx, cy, cz, vx, vy, vz, wx, wy, wz):
+    """Particle i moves with the rigid field of centre c, velocity v_c and spin ω:
+    v_i = v_c + ω × (x_i − c), ω_i = ω."""
+    rx = x[i, 0] - cx
+    ry = x[i, 1] - cy
+    rz = x[i, 2] - cz
+    v[i, 0] = vx + wy * rz - wz * ry
+    v[i, 1] = vy + wz * rx - wx * rz
+    v[i, 2] = vz + wx * ry - wy * rx
+    omega[i, 0] = wx
+    omega[i, 1] = wy
+    omega[i, 2] = wz

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import angular_velocity_from, quat_mul, quat_normalize, quat_to_mat
+from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_velocity
 
 
 @kernel
@@ -84,15 +84,23 @@ def _particle_centre(body_centre, body_quat, rest_rel, b, i):
 
 
 @kernel
+def _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale):
+    """Displacement scale·P/m and rotation vector I⁻¹ (scale·L) of body b for a summed impulse
+    P with moment L."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    tx, ty, tz = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                                    scale * lx, scale * ly, scale * lz)
+    return scale * px * inv_mass, scale * py * inv_mass, scale * pz * inv_mass, tx, ty, tz
+
+
+@kernel
 def _apply_body_correction(body_centre, body_quat, inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz,
                            scale):
     """T += scale·P/m; q += ½ (scale·I⁻¹ L, 0) ⊗ q for a summed impulse P with moment L."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    body_centre[b, 0] += scale * px * inv_mass
-    body_centre[b, 1] += scale * py * inv_mass
-    body_centre[b, 2] += scale * pz * inv_mass
-    tx, ty, tz = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
-                                    scale * lx, scale * ly, scale * lz)
+    dx, dy, dz, tx, ty, tz = _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale)
+    body_centre[b, 0] += dx
+    body_centre[b, 1] += dy
+    body_centre[b, 2] += dz
     qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
     dw, dx, dy, dz = quat_mul(0.0, tx, ty, tz, qw, qx, qy, qz)
     qw, qx, qy, qz = quat_normalize(qw + 0.5 * dw, qx + 0.5 * dx, qy + 0.5 * dy, qz + 0.5 * dz)
@@ -318,12 +326,10 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
 @kernel
 def _record_push(soft_push, b, inv_mass, inv_i, rot, px, py, pz, lx, ly, lz, scale):
     """Adds the body's displacement and rotation vector from its soft partners' corrections."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    soft_push[b, 0] += scale * px * inv_mass
-    soft_push[b, 1] += scale * py * inv_mass
-    soft_push[b, 2] += scale * pz * inv_mass
-    tx, ty, tz = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
-                                    scale * lx, scale * ly, scale * lz)
+    dx, dy, dz, tx, ty, tz = _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale)
+    soft_push[b, 0] += dx
+    soft_push[b, 1] += dy
+    soft_push[b, 2] += dz
     soft_push[b, 3] += tx
     soft_push[b, 4] += ty
     soft_push[b, 5] += tz
@@ -539,14 +545,7 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
                 _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
                                   pre_v, pre_w, x0, t0, v_pre, v_other, acc, k)
-        wx, wy, wz = vel[b, 3], vel[b, 4], vel[b, 5]
         for i in range(body_ptr[b], body_ptr[b + 1]):
-            rx = x[i, 0] - body_centre[b, 0]
-            ry = x[i, 1] - body_centre[b, 1]
-            rz = x[i, 2] - body_centre[b, 2]
-            v[i, 0] = vel[b, 0] + wy * rz - wz * ry
-            v[i, 1] = vel[b, 1] + wz * rx - wx * rz
-            v[i, 2] = vel[b, 2] + wx * ry - wy * rx
-            omega[i, 0] = wx
-            omega[i, 1] = wy
-            omega[i, 2] = wz
+            set_rigid_velocity(v, omega, x, i, body_centre[b, 0], body_centre[b, 1],
+                               body_centre[b, 2], vel[b, 0], vel[b, 1], vel[b, 2], vel[b, 3],
+                               vel[b, 4], vel[b, 5])

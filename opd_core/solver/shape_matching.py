@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import add_particle_momentum, extract_rotation, quat_mul, quat_to_mat
+from .linalg import add_particle_momentum, extract_rotation, quat_mul, quat_to_mat, set_rigid_velocity
 
 
 @parallel_kernel
@@ -375,13 +375,5 @@ def rigid_velocity_apply(x, v, omega, body_s, rigid, body_active, motion):
         b = body_s[i]
         if not rigid[i] or not body_active[b]:
             continue
-        rx = x[i, 0] - motion[b, 0]
-        ry = x[i, 1] - motion[b, 1]
-        rz = x[i, 2] - motion[b, 2]
-        wx, wy, wz = motion[b, 6], motion[b, 7], motion[b, 8]
-        v[i, 0] = motion[b, 3] + wy * rz - wz * ry
-        v[i, 1] = motion[b, 4] + wz * rx - wx * rz
-        v[i, 2] = motion[b, 5] + wx * ry - wy * rx
-        omega[i, 0] = wx
-        omega[i, 1] = wy
-        omega[i, 2] = wz
+        set_rigid_velocity(v, omega, x, i, motion[b, 0], motion[b, 1], motion[b, 2], motion[b, 3],
+                           motion[b, 4], motion[b, 5], motion[b, 6], motion[b, 7], motion[b, 8])
