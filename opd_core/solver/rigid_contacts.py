@@ -1,22 +1,23 @@
-"""Plane contacts of rigid bodies at body level: XPBD rigid-body contacts (Müller et al. 2020).
+"""Contacts of rigid bodies at body level: XPBD rigid-body contacts (Müller et al. 2020).
 
-A rigid body (stiffness 1, no pins) touching the ground or a static mesh collider is corrected as
-a body, not through its particles: every particle i whose ellipsoid reaches below its contact
-plane {n·x = height} is a contact at the ellipsoid's support point s_i = c_i − M_i n / √(nᵀM_i n)
-(M_i = R D² Rᵀ, see :mod:`.contacts`), with lever arm r = s_i − T about the body's mass centre T.
-Contacts are solved one after another (Gauss–Seidel, in the body's fixed particle order, one
-thread per body, so results do not depend on the thread count):
+A rigid body (stiffness 1, no pins) is corrected as a body, not through its particles. Every
+particle i whose ellipsoid reaches past a contact constraint n·c_i ≥ level (the ground, its
+collider plane, or a pair contact with a particle of another body, see :func:`_row`) is a
+contact at the ellipsoid's support point s_i = c_i − M_i n / √(nᵀM_i n) (M_i = R D² Rᵀ, see
+:mod:`.contacts`), with lever arm r = s_i − T about the body's mass centre T. One thread per
+body, in the body's fixed particle order, so results do not depend on the thread count:
 
-- normal (eq. 2–4 of the paper, zero compliance): the penetration d is removed by the impulse
-  Δλ = d / w along n, with the generalized inverse mass w = 1/m + (r × n)ᵀ I⁻¹ (r × n), applied as
-  T += Δλ n / m and q += ½ (I⁻¹ (r × Δλ n), 0) ⊗ q;
-- static friction (§3.5): the contact point's tangential motion Δp_t over the substep is undone
-  the same way when the impulse it needs, |Δp_t| / w_t, is below μ_s × the contact's normal λ
-  (accumulated over the substep's iterations);
-- after the velocity update (§3.6, :func:`rigid_plane_velocities`): dynamic friction removes
-  min(μ_k λ / h, |v_t|) of the contact point's tangential velocity, and restitution sets its
-  normal velocity to max(−e ṽ_n, 0) from the approach velocity ṽ_n before the solve (e = 0 below
-  2|g|h, so resting contacts stay quiet and a push-out adds no energy).
+- position passes (:func:`rigid_body_contacts`, Jacobi: every correction of a pass from the same
+  pose, their mean applied): the penetration d is removed by Δλ = d / (w + w_j) along n, with
+  the generalized inverse mass w = 1/m + (r × n)ᵀ I⁻¹ (r × n) (eq. 2–4 of the paper, zero
+  compliance) and the other side's w_j, applied as T += Δλ n / m and q += ½ (I⁻¹ (r × Δλ n), 0)
+  ⊗ q; then static friction of resting contacts (§3.5): the tangential motion of the contact
+  point over the substep is undone when the impulse it needs is below μ_s × the contact's λ;
+- velocity pass after the update (§3.6, :func:`rigid_body_velocities`): sequential impulses
+  from the velocity before the solve (a push-out gives no speed): restitution e·ṽ_n for impacts
+  (0 below 2|g|h, so resting contacts stay quiet), and Coulomb friction on the whole-substep
+  normal impulse. Soft partners act through their push instead (see
+  :func:`rigid_body_velocities`).
 
 Why not the particles: a least-squares fit of the body to pushed-out particles pins each contact
 point (it acts like infinite friction even on a frictionless ground, and a tilted box slid
@@ -30,7 +31,7 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_velocity
+from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_velocity, support
 
 
 @kernel
@@ -118,8 +119,7 @@ PAIR_ROW = 2
 
 @kernel
 def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
-         cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x, v_other, mu_s, mu_k,
-         bounce, shape):
+         cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, mu_s, mu_k, bounce, shape):
     """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
 
     The constraint is n·c_i ≥ level on the particle's centre c_i: for a plane {n·y = height}
@@ -129,14 +129,14 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
     if k == GROUND_ROW:
         if not use_ground:
             return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
-        sup = _support(shape, i, gnx, gny, gnz)
+        sup = support(shape, i, gnx, gny, gnz)
         return (True, gnx, gny, gnz, g_height + sup, 0.0, -1, 0.5 * (mu_s[i] + g_mu_s),
                 0.5 * (mu_k[i] + g_mu_k), 0.5 * (bounce[i] + g_bounce))
     if k == PLANE_ROW:
         if plane.shape[0] == 0 or not math.isfinite(plane[i, 3]):
             return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
         nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-        sup = _support(shape, i, nx, ny, nz)
+        sup = support(shape, i, nx, ny, nz)
         return (True, nx, ny, nz, plane[i, 3] + sup, 0.0, -1, 0.5 * (mu_s[i] + plane_mu[i, 0]),
                 0.5 * (mu_k[i] + plane_mu[i, 1]), 0.5 * bounce[i])
     c = k - PAIR_ROW
@@ -157,13 +157,6 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
 
 
 @kernel
-def _support(shape, i, nx, ny, nz):
-    v = (shape[i, 0] * nx * nx + shape[i, 3] * ny * ny + shape[i, 5] * nz * nz
-         + 2.0 * (shape[i, 1] * nx * ny + shape[i, 2] * nx * nz + shape[i, 4] * ny * nz))
-    return math.sqrt(max(v, 0.0))
-
-
-@kernel
 def _row_count(i, cand_count):
     if cand_count.shape[0] == 0:
         return PAIR_ROW
@@ -172,12 +165,13 @@ def _row_count(i, cand_count):
 
 @parallel_kernel
 def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx, gny, gnz,
-                             g_height, plane, cand_count, h, margin, near, near_count):
+                             g_height, plane, cand_count, h, margin, near, near_count, lam):
     """The particles of each active rigid body that can touch something this substep, listed
     in the body's own segment of ``near`` (``near_count[b]`` of them from ``body_ptr[b]``): those
     whose ellipsoid is within twice their substep's motion plus ``margin`` of the ground, those
     with a collider plane and those with pair candidates. The passes then visit only them (a
-    10k-particle rigid bunny on the ground touches it with a few dozen)."""
+    10k-particle rigid bunny on the ground touches it with a few dozen). Their rows of ``lam``
+    start the substep at 0 (the passes read and write only these)."""
     has_planes = plane.shape[0] > 0
     has_pairs = cand_count.shape[0] > 0
     for b in prange(body_ptr.shape[0] - 1):
@@ -191,11 +185,13 @@ def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx
             if not close and use_ground:
                 speed = math.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
                 gap = (gnx * x[i, 0] + gny * x[i, 1] + gnz * x[i, 2] - g_height
-                       - _support(shape, i, gnx, gny, gnz))
+                       - support(shape, i, gnx, gny, gnz))
                 close = gap < 2.0 * speed * h + margin
             if close:
                 near[lo + count] = i
                 count += 1
+                for k in range(_row_count(i, cand_count)):
+                    lam[i, k] = 0.0
         near_count[b] = count
 
 
@@ -236,8 +232,8 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     scratch[i, k] = 0.0
                     found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
                         i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x,
-                        v, mu_s, mu_k, bounce, shape)
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p,
+                        mu_s, mu_k, bounce, shape)
                     if not found or (j >= 0 and body_s[j] == b):
                         continue
                     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
@@ -289,8 +285,8 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                         continue
                     found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
                         i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, x,
-                        v, mu_s, mu_k, bounce, shape)
+                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p,
+                        mu_s, mu_k, bounce, shape)
                     soft_row = j >= 0 and soft[j]
                     if not (found and (ms > 0.0 or (soft_row and mk > 0.0))):
                         continue
@@ -400,8 +396,9 @@ def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
     (V, Ω), relative to the other side (at rest for a plane; particle j's ``v_other`` for a
     pair, whose own pass applies its share).
 
-    ``acc[i, row]`` = (J_n, J_t) holds the impulses accumulated so far (from 0): the normal one is clamped at 0 (a contact pushes,
-    never pulls); the tangential one sticks while |J_t| ≤ μ_s J_n, else is cut to μ_k J_n.
+    ``acc[i, row]`` = (J_n, J_t) holds the impulses accumulated so far (from 0): the normal one
+    is clamped at 0 (a contact pushes, never pulls); the tangential one sticks while
+    |J_t| ≤ μ_s J_n, else is cut to μ_k J_n.
     Repeated over the contacts, this converges to the simultaneous impact of all of them
     instead of an order-dependent one. The target relative normal velocity is −e·ṽ_n for a
     contact that approached at ṽ_n faster than ``rest_speed`` before the solve (the body's
@@ -410,7 +407,7 @@ def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
     keep its old separation speed against the other side's *new* velocity pumped a rigid box
     pressed between two soft ones up by 50 % per substep."""
     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
-    sx, sy, sz, sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
     rz = sz - body_centre[b, 2]
@@ -489,9 +486,9 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
                           q0, pre_v, pre_w, inv_h, rest_speed, lam, sweeps, first, near, near_count,
                           soft_push, active, acc, vel):
     """Velocity pass of the rigid-body contacts (module docstring): bodies with a contact this
-    substep get V = ΔT/h and Ω from Δq, then ``sweeps`` sequential-impulse passes of every
-    contact's restitution and Coulomb friction, and their particles v_i = V + Ω × (x_i − T),
-    ω_i = Ω. ``x0`` are the positions at the substep's start, ``t0``/``q0`` the body poses
+    substep start from their velocity before the solve plus their soft partners' push / h, then
+    ``sweeps`` sequential-impulse passes of every other contact's restitution and Coulomb
+    friction, and their particles v_i = V + Ω × (x_i − T), ω_i = Ω. ``x0`` are the positions at the substep's start, ``t0``/``q0`` the body poses
     there, ``pre_*`` the body velocities before the solve (gravity included), ``v_pre`` every
     particle's velocity before the solve and ``v_other`` after it (a copy: the other bodies'
     rows are read, never the ones being written). The driver calls it a few times, refreshing
@@ -516,6 +513,9 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
                         continue  # a soft partner acts through its push (see below)
                     active[base + count] = i * rows + k
                     count += 1
+                    if first:
+                        for c in range(4):
+                            acc[i, k, c] = 0.0
         if not touching:
             continue
         inv_mass = 1.0 / body_mass[b]
@@ -528,20 +528,14 @@ def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_ma
             for k in range(3):
                 vel[b, k] = pre_v[b, k] + soft_push[b, k] * inv_h
                 vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
-            for i in range(body_ptr[b], body_ptr[b + 1]):
-                for k in range(_row_count(i, cand_count)):
-                    acc[i, k, 0] = 0.0
-                    acc[i, k, 1] = 0.0
-                    acc[i, k, 2] = 0.0
-                    acc[i, k, 3] = 0.0
         for _sweep in range(sweeps):
             for a in range(base, base + count):
                 i = active[a] // rows
                 k = active[a] - i * rows
                 found, nx, ny, nz, level, w_o, j, ms, mk, e = _row(
                     i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, x, x0,
-                    v_other, mu_s, mu_k, bounce, shape)
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, x,
+                    mu_s, mu_k, bounce, shape)
                 _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
                                   pre_v, pre_w, x0, t0, v_pre, v_other, acc, k)

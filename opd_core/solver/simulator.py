@@ -70,8 +70,8 @@ RIGID_VELOCITY_SWEEPS = 16
 #: Rounds of the velocity pass between rigid bodies in contact, each seeing the others' latest
 #: velocities (× RIGID_VELOCITY_SWEEPS sweeps over a body's own contacts).
 RIGID_VELOCITY_ROUNDS = 4
-#: Gauss–Seidel passes over a rigid body's plane contacts per iteration (rigid_contacts): one
-#: pass lets the contact order tip a body resting on a face.
+#: Jacobi passes over a rigid body's contacts per iteration (rigid_contacts.rigid_body_contacts;
+#: the rigid particles follow their bodies between passes).
 RIGID_POSITION_SWEEPS = 4
 #: Gauss–Seidel sweeps over one particle's own contacts (see contacts.pair_contacts).
 CONTACT_SWEEPS = 2
@@ -190,6 +190,7 @@ class Simulator:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre = z((n, 3))
+        if model.uses_ground or model.uses_colliders:
             self.rest_flag = np.zeros(n, dtype=np.bool_)
             self.refit_sums = z((model.chunk_start.shape[0], 16))
             self.refit_motion = z((nb, 9))
@@ -204,7 +205,6 @@ class Simulator:
             self.near = np.zeros(n, dtype=np.int64)
             self.near_count = np.zeros(nb, dtype=np.int64)
             self.near_margin = 0.1 * float(model.bound_s.mean())
-            self._near_stale = True
             self.depth_rigid = z(n)
             self.x0 = z((n, 3))
             self.t0, self.q0 = z((nb, 3)), z((nb, 4))
@@ -318,10 +318,8 @@ class Simulator:
             self.x0[:] = x
             self.t0[:] = self.body_centre
             self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
-            self.contact_lam[:] = 0.0
             self.depth_rigid[:] = 0.0
             self.soft_push[:] = 0.0
-            self._near_stale = True  # listed once per substep, in its first iteration
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
                   model.body_s, self.spin_on, self.spin_centre, self.spin)
         if model.uses_pins:
@@ -344,6 +342,15 @@ class Simulator:
                                grid["tris"], grid["normals"], grid["mu_s"], grid["mu_k"],
                                grid["inv_cell"], grid["mask"], grid["starts"], grid["entries"],
                                self.collider_plane, self.collider_mu)
+        if model.uses_rigid_contacts:
+            # the rigid particles that can touch something this substep (their λ rows reset)
+            use_g, nx, ny, nz, height = self._plane_args()[:5]
+            RC.rigid_contact_candidates(x, v, self.shape, model.body_ptr_s, model.body_planar,
+                                        use_g, nx, ny, nz, height,
+                                        self.collider_plane if model.uses_colliders else self.no_planes,
+                                        self.cand_count if model.uses_pairs else self.no_cand_count,
+                                        h, self.near_margin, self.near, self.near_count,
+                                        self.contact_lam)
         if model.uses_soft:
             self.lam[:] = 0.0
         if s.iterations > 1:
@@ -466,13 +473,6 @@ class Simulator:
         """Contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
         model = self.model
         tables = self._contact_tables()
-        if self._near_stale:
-            use_g, nx, ny, nz, height = tables[:5]
-            RC.rigid_contact_candidates(self.x, self.v, self.shape, model.body_ptr_s,
-                                        model.body_planar, use_g, nx, ny, nz, height, tables[8],
-                                        tables[13], self.h, self.near_margin, self.near,
-                                        self.near_count)
-            self._near_stale = False
         for _ in range(RIGID_POSITION_SWEEPS):
             RC.rigid_body_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
                                    model.body_ptr_s, model.body_planar, model.body_mass,
