@@ -273,7 +273,7 @@ def rigid_chunk_sums(p, dp, m, pinned, rest_rel, chunk_start, chunk_end, chunk_b
 
 @kernel
 def rigid_bodies_solve(sums, body_chunk_ptr, body_rigid, body_ellipsoids, body_centre, body_quat,
-                       max_iter, world_ellipsoids=False):
+                       max_iter, world_ellipsoids):
     """Sum each rigid body's chunks in order; rotation R of A = Σw(P − P̄)(B − B̄)ᵀ + E
     (Müller et al. 2016) and the pose T = T₀ + P̄ − R B̄, so that p_i = T + R r̄_i.
 
@@ -377,3 +377,21 @@ def rigid_velocity_apply(x, v, omega, body_s, rigid, body_active, motion):
             continue
         set_rigid_velocity(v, omega, x, i, motion[b, 0], motion[b, 1], motion[b, 2], motion[b, 3],
                            motion[b, 4], motion[b, 5], motion[b, 6], motion[b, 7], motion[b, 8])
+
+
+@kernel
+def body_orientations(q, body_ptr, q_rest_conj_first, out):
+    """Each body's orientation from its first particle: out[b] = q[first] · q̄_first⁻¹ (B, 4).
+
+    All particles of a rigid body turn with it, so any one of them gives its rotation; for a
+    soft body this is the warm start of its whole-body fit. (A kernel: numpy's stack of four
+    products cost 50 µs per call, a third of a 1k-particle step.)"""
+    for b in range(body_ptr.shape[0] - 1):
+        i = body_ptr[b]
+        rw, rx, ry, rz = quat_mul(q[i, 0], q[i, 1], q[i, 2], q[i, 3], q_rest_conj_first[b, 0],
+                                  q_rest_conj_first[b, 1], q_rest_conj_first[b, 2],
+                                  q_rest_conj_first[b, 3])
+        out[b, 0] = rw
+        out[b, 1] = rx
+        out[b, 2] = ry
+        out[b, 3] = rz

@@ -34,7 +34,7 @@ import numba
 import numpy as np
 
 from ..errors import StabilityError
-from ..quaternion import quat_conjugate_np, quat_multiply_np
+from ..quaternion import quat_conjugate_np
 from . import colliders as CO
 from . import contacts as C
 from . import integrate as I
@@ -295,7 +295,7 @@ class Simulator:
             first = model.body_ptr_s[:-1]
             w = model.m_s
             self.body_centre[:] = np.add.reduceat(w[:, None] * self.x, first, axis=0) / model.body_mass[:, None]
-            self.body_quat[:] = quat_multiply_np(self.q[first], self._q_rest_conj_first)
+            SM.body_orientations(self.q, model.body_ptr_s, self._q_rest_conj_first, self.body_quat)
 
     def _rigid_fit(self, p) -> None:
         model = self.model
@@ -303,7 +303,8 @@ class Simulator:
                             model.chunk_start, model.chunk_end, model.chunk_body, model.body_rigid,
                             model.body_mass, HEAVY, self.body_centre, self.chunk_sums)
         SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, model.body_rigid,
-                              model.body_ellipsoids, self.body_centre, self.body_quat, self.settings.rotation_iterations)
+                              model.body_ellipsoids, self.body_centre, self.body_quat,
+                              self.settings.rotation_iterations, False)
 
     def _substep(self, t0: float, sub: int) -> int:
         model, s, h = self.model, self.settings, self.h
@@ -314,10 +315,9 @@ class Simulator:
             I.shape_matrices(q, model.radii_s, self.shape)
         self._body_spin()
         if model.uses_rigid_contacts:
-            first = model.body_ptr_s[:-1]
             self.x0[:] = x
             self.t0[:] = self.body_centre
-            self.q0[:] = quat_multiply_np(q[first], self._q_rest_conj_first)
+            SM.body_orientations(q, model.body_ptr_s, self._q_rest_conj_first, self.q0)
             self.depth_rigid[:] = 0.0
             self.soft_push[:] = 0.0
         I.predict(x, v, q, omega, model.inv_m_s, gx, gy, gz, h, s.max_rotation, p, qp,
@@ -359,8 +359,7 @@ class Simulator:
         if model.body_count:
             # warm start each body's rotation from its predicted orientation exp(ωh)·q: the
             # extraction then only has to find the small residual, and spin is not lost
-            first = model.body_ptr_s[:-1]
-            self.body_quat[:] = quat_multiply_np(qp[first], self._q_rest_conj_first)
+            SM.body_orientations(qp, model.body_ptr_s, self._q_rest_conj_first, self.body_quat)
         for _ in range(s.iterations):
             if model.uses_soft:
                 SM.ellipsoid_moments(qp, model.q_rest_s, model.radii_s, model.cluster_w_s,
