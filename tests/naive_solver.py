@@ -118,6 +118,11 @@ class NaiveSolver:
         self.body_fit(p, dp, centre, quat, True)
         if contacts is not None:
             self.rigid_contacts(p, qp, *contacts)
+            pairs = contacts[-1]
+            for (i, row), imp in self._row_impulse.items():
+                j = pairs[i][row - 2][0]
+                if md.contact_w_s[j] > 0:
+                    p[j] -= md.contact_w_s[j] * imp  # the opposite impulse on the soft partner
         for i in range(md.particle_count):
             if md.rigid_s[i]:
                 b = md.body_s[i]
@@ -138,8 +143,7 @@ class NaiveSolver:
         for c, (j, nrm, hs) in enumerate(pairs[i] if pairs is not None else []):
             if md.body_s[j] == md.body_s[i]:
                 continue
-            q = p[j] - self._dp[j] if md.soft_s[j] else p[j]  # a soft partner before its pair push
-            rows.append((2 + c, nrm, nrm @ q + hs, md.contact_w_s[j], j,
+            rows.append((2 + c, nrm, nrm @ p[j] + hs, md.contact_w_s[j], j,
                          0.5 * (md.mu_s_s[i] + md.mu_s_s[j]), 0.5 * (md.mu_k_s[i] + md.mu_k_s[j]),
                          0.5 * (md.bounce_s[i] + md.bounce_s[j])))
         return rows
@@ -172,6 +176,9 @@ class NaiveSolver:
 
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
+        # impulses each body took from its soft partners' rows in this iteration: the partner
+        # counts as displaced by −w_j × that, and moves there afterwards (soft_partner_pushes)
+        g_imp = self._row_impulse = {}
         for _sweep in range(RIGID_POSITION_SWEEPS):
             for b in range(md.body_count):
                 if not md.body_planar[b]:
@@ -180,58 +187,75 @@ class NaiveSolver:
                 inv_i = self._inv_inertia(b, quat)
                 found = []
                 for i in idx:
-                    for row, nrm, level, w_o, _j, _ms, _mk, _e in self._rows(i, pairs, p):
+                    for row, nrm, level, w_o, j, _ms, _mk, _e in self._rows(i, pairs, p):
                         r, c = self._lever(b, i, centre, quat, nrm)
                         pen = level - nrm @ c
+                        if j >= 0 and md.soft_s[j]:
+                            pen -= w_o * (nrm @ g_imp.get((i, row), np.zeros(3)))
+                            old = pairs[i][row - 2][2] - nrm @ (x[i] - x[j])
+                            if old > 0:
+                                pen -= (1.0 - self.self_relax) * old
                         if pen > 0:
-                            found.append((i, row, pen / (self._w(b, inv_i, r, nrm) + w_o), r, nrm))
+                            found.append((i, row, pen, r, nrm, w_o))
                 if not found:
                     continue
-                count = len(found)
+                count = len(found)  # the body's mass split over its contacts
+                found = [(i, row, pen / (count * self._w(b, inv_i, r, nrm) + w_o), r, nrm)
+                         for i, row, pen, r, nrm, w_o in found]
                 impulse = sum(dl * nrm for _i, _row, dl, _r, nrm in found)
                 moment = sum(np.cross(r, dl * nrm) for _i, _row, dl, r, nrm in found)
                 soft = [(dl * nrm, r) for i, row, dl, r, nrm in found
                         if row >= 2 and md.soft_s[pairs[i][row - 2][0]]]
                 if soft:
-                    self._soft_push[b, :3] += sum(f for f, _r in soft) / count / md.body_mass[b]
-                    self._soft_push[b, 3:] += inv_i @ (sum(np.cross(r, f) for f, r in soft) / count)
-                self._apply(b, centre, quat, impulse / count, moment / count, inv_i)
-                for i, row, dl, _r, _n in found:
-                    lam[i, row] += dl / count
+                    self._soft_push[b, :3] += sum(f for f, _r in soft) / md.body_mass[b]
+                    self._soft_push[b, 3:] += inv_i @ sum(np.cross(r, f) for f, r in soft)
+                self._apply(b, centre, quat, impulse, moment, inv_i)
+                for i, row, dl, _r, nrm in found:
+                    lam[i, row] += dl
+                    if row >= 2 and md.soft_s[pairs[i][row - 2][0]]:
+                        g_imp[(i, row)] = g_imp.get((i, row), np.zeros(3)) + dl * nrm
                 inv_i = self._inv_inertia(b, quat)
                 rot, rot0 = quat_to_matrix_np(quat[b]), quat_to_matrix_np(q0[b])
-                fric = []
+                eligible = []
                 for i in idx:
                     for row, nrm, _level, w_o, j, mu_s, mu_k, _e in self._rows(i, pairs, p):
                         soft_row = j >= 0 and md.soft_s[j]
-                        if not (lam[i, row] > 0 and (mu_s > 0 or (soft_row and mu_k > 0))):
-                            continue
-                        r, _c = self._lever(b, i, centre, quat, nrm)
-                        rel = pre_v[b] + np.cross(pre_w[b], r) - (v[j] if j >= 0 else 0.0)
-                        if not soft_row and nrm @ rel < -rest_speed:
-                            continue  # an impact: its friction is the velocity pass's
-                        disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
-                        if j >= 0:
-                            disp = disp - (p[j] - x[j])
-                        tan = disp - (disp @ nrm) * nrm
-                        t = np.linalg.norm(tan)
-                        if t == 0:
-                            continue
-                        u = tan / t
-                        dlt = t / (self._w(b, inv_i, r, u) + w_o)
-                        if not dlt < mu_s * count * lam[i, row]:
-                            if not soft_row:
-                                continue
-                            dlt = min(mu_k * count * lam[i, row], dlt)  # dynamic, soft partners
-                        fric.append((-dlt * u, r, soft_row))
+                        if lam[i, row] > 0 and (mu_s > 0 or (soft_row and mu_k > 0)):
+                            eligible.append((i, row, nrm, w_o, j, mu_s, mu_k, soft_row))
+                held = []  # the rows whose slip is within μ_s × their λ (mass split by count)
+                for i, row, nrm, w_o, j, mu_s, mu_k, soft_row in eligible:
+                    r, _c = self._lever(b, i, centre, quat, nrm)
+                    rel = pre_v[b] + np.cross(pre_w[b], r) - (v[j] if j >= 0 else 0.0)
+                    if not soft_row and nrm @ rel < -rest_speed:
+                        continue  # an impact: its friction is the velocity pass's
+                    disp = centre[b] + r - (t0[b] + rot0 @ rot.T @ r)
+                    if j >= 0:
+                        shift = -w_o * g_imp.get((i, row), np.zeros(3)) if soft_row else 0.0
+                        disp = disp - (p[j] + shift - x[j])
+                    tan = disp - (disp @ nrm) * nrm
+                    t = np.linalg.norm(tan)
+                    if t == 0:
+                        continue
+                    u = tan / t
+                    w = self._w(b, inv_i, r, u)
+                    if soft_row or t / (w + w_o) < mu_s * count * lam[i, row]:
+                        held.append((i, row, w_o, mu_s, mu_k, soft_row, r, u, t, w))
+                fric = []
+                for i, row, w_o, mu_s, mu_k, soft_row, r, u, t, w in held:
+                    dlt = t / (len(held) * w + w_o)
+                    if soft_row and not dlt < mu_s * lam[i, row]:
+                        dlt = min(mu_k * lam[i, row], dlt)  # dynamic, soft partners
+                    fric.append((-dlt * u, r, soft_row, i, row))
                 if fric:
-                    k = len(fric)
-                    soft = [(f, r) for f, r, sr in fric if sr]
+                    soft = [(f, r) for f, r, sr, _i, _row in fric if sr]
                     if soft:
-                        self._soft_push[b, :3] += sum(f for f, _r in soft) / k / md.body_mass[b]
-                        self._soft_push[b, 3:] += inv_i @ (sum(np.cross(r, f) for f, r in soft) / k)
-                    self._apply(b, centre, quat, sum(f for f, _r, _s in fric) / k,
-                                sum(np.cross(r, f) for f, r, _s in fric) / k, inv_i)
+                        self._soft_push[b, :3] += sum(f for f, _r in soft) / md.body_mass[b]
+                        self._soft_push[b, 3:] += inv_i @ sum(np.cross(r, f) for f, r in soft)
+                    self._apply(b, centre, quat, sum(f for f, _r, _s, _i, _w in fric),
+                                sum(np.cross(r, f) for f, r, _s, _i, _w in fric), inv_i)
+                    for f, _r, sr, i, row in fric:
+                        if sr:
+                            g_imp[(i, row)] = g_imp.get((i, row), np.zeros(3)) + f
             if md.uses_inter_body:
                 for i in range(md.particle_count):
                     if md.planar_s[i]:
@@ -250,6 +274,8 @@ class NaiveSolver:
                 continue
             total, active = np.zeros(3), 0
             for j, nrm, hs in pairs[i]:
+                if md.soft_s[i] and md.planar_s[j]:
+                    continue  # the rigid body's pass pushed both sides
                 if not nrm @ (x[i] - x[j]) - hs < 0.01 * hs:
                     continue
                 un = nrm @ (v_pre[i] - v_pre[j])
@@ -263,58 +289,92 @@ class NaiveSolver:
                 v[i] = snap[i] + total / active
 
     def rigid_contact_velocities(self, x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w, lam, pairs):
-        """Sequential impulses: restitution and Coulomb friction, in rounds between bodies."""
-        from opd_core.solver.simulator import RIGID_VELOCITY_ROUNDS, RIGID_VELOCITY_SWEEPS
+        """Sequential impulses over all rigid bodies' contacts (Gauss–Seidel, body by body):
+        restitution and Coulomb friction; a contact between two rigid bodies is listed once
+        (by its lower particle) and gives both bodies equal and opposite impulses."""
+        from opd_core.solver.simulator import RIGID_VELOCITY_SWEEPS
 
         md, h = self.model, self.h
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * h
-        state = {}
-        for rnd in range(RIGID_VELOCITY_ROUNDS if md.uses_inter_body else 1):
-            other = v.copy()
-            for b in range(md.body_count):
-                idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
-                if not md.body_planar[b] or not any(lam[i].max() > 0 for i in idx):
-                    continue
-                m = md.body_mass[b]
-                inv_i = self._inv_inertia(b, quat)
-                if rnd == 0:
-                    state[b] = [pre_v[b] + self._soft_push[b, :3] / h,
-                                pre_w[b] + self._soft_push[b, 3:] / h, {}]
-                vel, om, acc = state[b]
-                for _sweep in range(RIGID_VELOCITY_SWEEPS):
-                    for i in idx:
-                        for row, nrm, _level, w_o, j, mu_s, mu_k, e in self._rows(i, pairs, x):
-                            if not lam[i, row] > 0 or (j >= 0 and md.soft_s[j]):
-                                continue  # soft partners act through their push
-                            jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
-                            r, c = self._lever(b, i, centre, quat, nrm)
-                            start = r + centre[b] - c + x0[i] - t0[b]
-                            rel_pre = pre_v[b] + np.cross(pre_w[b], start) - (v_pre[j] if j >= 0 else 0.0)
-                            un = nrm @ rel_pre
-                            target = -e * un if -un > rest_speed else 0.0
-                            vo = other[j] if j >= 0 else np.zeros(3)
-                            vn = nrm @ (vel + np.cross(om, r) - vo)
-                            new = max(jn + (target - vn) / (self._w(b, inv_i, r, nrm) + w_o), 0.0)
-                            vel = vel + (new - jn) * nrm / m
-                            om = om + inv_i @ np.cross(r, (new - jn) * nrm)
-                            jn = new
-                            if mu_k > 0 or mu_s > 0:
-                                vc = vel + np.cross(om, r) - vo
-                                tan = vc - (vc @ nrm) * nrm
-                                want = jt.copy()
-                                if np.linalg.norm(tan) > 0:
-                                    u = tan / np.linalg.norm(tan)
-                                    want = want - np.linalg.norm(tan) / (self._w(b, inv_i, r, u) + w_o) * u
-                                if np.linalg.norm(want) > mu_s * jn:
-                                    want = want * (mu_k * jn / np.linalg.norm(want))
-                                vel = vel + (want - jt) / m
-                                om = om + inv_i @ np.cross(r, want - jt)
-                                jt = want
-                            acc[(i, row)] = (jn, jt)
-                state[b] = [vel, om, acc]
-                sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
-                v[sl] = vel + np.cross(om, x[sl] - centre[b])
-                omega[sl] = om
+        active = md.body_planar
+        listed, touched = [], set()
+        for b in range(md.body_count):
+            if not active[b]:
+                continue
+            for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
+                for row, nrm, _level, w_o, j, mu_s, mu_k, e in self._rows(i, pairs, x):
+                    closed = lam[i, row] > 0
+                    bo = -1
+                    if j >= 0 and md.soft_s[j]:
+                        if closed:
+                            touched.add(b)
+                        continue  # soft partners act through their push
+                    if j >= 0 and active[md.body_s[j]]:
+                        bo = md.body_s[j]
+                        mirror = [c for c, (k, _n, _h) in enumerate(pairs[j]) if k == i]
+                        closed = closed or bool(mirror and lam[j, 2 + mirror[0]] > 0)
+                        if closed:
+                            touched.add(bo)
+                        if j < i:
+                            continue  # j's side lists it
+                        w_o = 0.0
+                    if closed:
+                        touched.add(b)
+                        listed.append((b, bo, i, row, nrm, w_o, j, mu_s, mu_k, e))
+        vel = {b: pre_v[b] + self._soft_push[b, :3] / h for b in touched}
+        om = {b: pre_w[b] + self._soft_push[b, 3:] / h for b in touched}
+        inv_i = {b: self._inv_inertia(b, quat) for b in touched}
+        acc = {}
+        for _sweep in range(RIGID_VELOCITY_SWEEPS):
+            for b, bo, i, row, nrm, w_o, j, mu_s, mu_k, e in listed:
+                jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
+                r, c = self._lever(b, i, centre, quat, nrm)
+                start = r + centre[b] - c + x0[i]
+                rel_pre = pre_v[b] + np.cross(pre_w[b], start - t0[b])
+                if bo >= 0:
+                    rel_pre = rel_pre - pre_v[bo] - np.cross(pre_w[bo], start - t0[bo])
+                    ro = r + centre[b] - centre[bo]
+                elif j >= 0:
+                    rel_pre = rel_pre - v_pre[j]
+                un = nrm @ rel_pre
+                target = -e * un if -un > rest_speed else 0.0
+
+                def rel():
+                    out = vel[b] + np.cross(om[b], r)
+                    if bo >= 0:
+                        return out - vel[bo] - np.cross(om[bo], ro)
+                    return out - (v[j] if j >= 0 else 0.0)
+
+                def w(u):
+                    out = self._w(b, inv_i[b], r, u) + w_o
+                    return out + (self._w(bo, inv_i[bo], ro, u) if bo >= 0 else 0.0)
+
+                def push(imp):
+                    vel[b] = vel[b] + imp / md.body_mass[b]
+                    om[b] = om[b] + inv_i[b] @ np.cross(r, imp)
+                    if bo >= 0:
+                        vel[bo] = vel[bo] - imp / md.body_mass[bo]
+                        om[bo] = om[bo] - inv_i[bo] @ np.cross(ro, imp)
+
+                new = max(jn + (target - nrm @ rel()) / w(nrm), 0.0)
+                push((new - jn) * nrm)
+                jn = new
+                if mu_k > 0 or mu_s > 0:
+                    vc = rel()
+                    tan = vc - (vc @ nrm) * nrm
+                    want = jt.copy()
+                    if np.linalg.norm(tan) > 0:
+                        u = tan / np.linalg.norm(tan)
+                        want = want - np.linalg.norm(tan) / w(u) * u
+                    if np.linalg.norm(want) > mu_s * jn:
+                        want = want * (mu_k * jn / np.linalg.norm(want))
+                    push(want - jt)
+                    jt = want
+                acc[(i, row)] = (jn, jt)
+        for b in touched:
+            sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+            v[sl] = vel[b] + np.cross(om[b], x[sl] - centre[b])
+            omega[sl] = om[b]
 
     def body_pose(self, x, q):
         md = self.model
@@ -490,8 +550,11 @@ class NaiveSolver:
                     if wi == 0.0 or md.planar_s[i]:
                         continue
                     own = np.zeros(3)
+                    by_body = [md.soft_s[i] and md.planar_s[j] for j, _n, _h in pairs[i]]
                     for _sweep in range(2):
-                        for j, nrm, hs in pairs[i]:
+                        for (j, nrm, hs), skip in zip(pairs[i], by_body):
+                            if skip:
+                                continue  # the rigid body's pass pushes both
                             c0 = nrm @ (p[i] - p[j]) - hs
                             if c0 >= 0:
                                 continue
@@ -505,7 +568,9 @@ class NaiveSolver:
                             if cval < 0:
                                 own = own - cval * nrm
                     total, active = np.zeros(3), 0
-                    for j, nrm, hs in pairs[i]:
+                    for (j, nrm, hs), skip in zip(pairs[i], by_body):
+                        if skip:
+                            continue
                         cval = nrm @ (p[i] - p[j]) - hs
                         if cval >= 0:
                             continue
@@ -532,7 +597,6 @@ class NaiveSolver:
                     if md.soft_s[i]:
                         p[i] += add[i]
             if md.uses_rigid:
-                self._dp = dp
                 self.rigid_fit(p, qp, dp, centre, quat, contacts)
         new_v = (p - x) / h
         new_omega = np.zeros((n, 3))

@@ -166,7 +166,8 @@ def test_skinning_rest_frame_is_the_input_mesh(skinning_runs):
 def test_timestep_no_missed_collisions(timestep_runs):
     """Seed at h = 3e-2: "some collisions are not detected". OPD at the same frame step with its
     substeps: the rigid box never enters the lander and neither sinks into the ground. (The
-    seed's own setting, 1 substep, is baked for the picture and does miss them.)"""
+    seed's own setting, 1 substep, is baked for the picture: OPD's contacts catch the boxes
+    even there, but the lander is squashed into the ground and the error is twice as large.)"""
     m = gallery.measure_timestep(timestep_runs)
     seed, opd, ref = (m[r.label] for r in timestep_runs)
     run = timestep_runs[1]
@@ -177,7 +178,8 @@ def test_timestep_no_missed_collisions(timestep_runs):
     assert ref["dropper_centres_inside_lander"] == 0
     # the dropper ends on top of the lander or beside it, never inside or under it
     assert opd["dropper_final_height_m"] > 0.05
-    assert seed["dropper_centres_inside_lander"] > 0         # what the seed saw, for contrast
+    assert seed["lowest_point_m"] < -min_radius               # 1 substep: squashed, for contrast
+    assert seed["rms_worst_pct"] > 2 * opd["rms_worst_pct"]
 
 
 # --------------------------------------------------------------------------- ducks

@@ -72,6 +72,47 @@ def test_momentum_conserved_without_gravity_and_ground(stiffness):
     assert np.abs(p1 - p0).max() < 1e-10 * max(1.0, np.abs(p0).max())
 
 
+@pytest.mark.parametrize("lower, upper", [(1.0, 1.0), (0.8, 1.0), (1.0, 0.8)])
+def test_colliding_bodies_conserve_momentum(lower, upper):
+    """A box thrown off-centre onto another (no gravity, no ground): the contact between the
+    bodies exchanges equal and opposite impulses, so the total momentum stays what it was to
+    round-off (before, each rigid body solved its own side against the other's velocity and a
+    rigid box dropped on another, or on a soft one, gained 30 % of its momentum sideways). For
+    two rigid bodies the angular momentum is kept to 1 %: the impulses conserve it exactly, the
+    free flight turns a body at constant ω (no gyroscopic term), which keeps it only for a spin
+    about a principal axis."""
+    a = G.jittered(G.box(4, 4, 2, 0.1), seed=7)
+    b = moved(G.jittered(G.box(3, 3, 3, 0.1), seed=8), (0.04, -0.03, 0.27))
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=16)
+    mats = [Material(stiffness=lower, damping=0.1), Material(stiffness=upper, bounce=0.2)]
+    model = Model.build([a, b], mats, s)
+    state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.2, 0.0, -2.0]],
+                       angular_velocity=[[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    m = mass_of(model)[:, None]
+    p0 = (m * state.v).sum(0)
+    sim = Simulator(model, s)
+
+    def angular_momentum():
+        # the particles' orbits and their ellipsoids' spins, I_i = m/5 (tr M − M)
+        radii = model.to_input_order(model.radii_s)
+        from opd_core.quaternion import quat_to_matrix_np
+
+        rot = quat_to_matrix_np(state.q)
+        shape = np.einsum("nij,nj,nkj->nik", rot, radii ** 2, rot)
+        inertia = m[:, :, None] / 5.0 * (np.trace(shape, axis1=1, axis2=2)[:, None, None] * np.eye(3) - shape)
+        return (m * np.cross(state.x, state.v)).sum(0) + np.einsum("nij,nj->i", inertia, state.omega)
+
+    l0 = angular_momentum()
+    for f in range(8):
+        sim.step(state, f)
+        p1 = (m * state.v).sum(0)
+        assert np.abs(p1 - p0).max() < 1e-9 * np.abs(p0).max(), (f, p1, p0)
+    vz = [state.v[model.to_input_order(model.body_s) == k, 2].mean() for k in (0, 1)]
+    assert vz[0] < -0.1  # the lower box was hit
+    if lower == upper == 1.0:
+        assert np.linalg.norm(angular_momentum() - l0) < 0.01 * np.linalg.norm(l0)
+
+
 def test_rigid_body_keeps_its_shape_under_any_rotation_and_translation():
     graph = G.jittered(G.box(3, 2, 2, 0.1), seed=5)
     s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=6)
@@ -221,11 +262,15 @@ def test_flat_ellipsoids_meeting_off_axis_collide():
     # less one substep of travel), not at the 3 cm where they start
     assert first_contact is not None
     assert 0.0132 - 0.5 / 1152 - 1e-4 < first_contact < 0.0132 + 1e-4, first_contact
-    # an off-centre contact: linear momentum conserved, nothing pushed sideways, both discs
-    # turned by the impact (the same way: the contact forces are opposite at opposite levers)
+    # an off-centre contact: linear momentum conserved; the discs part sideways only by the
+    # tilt of the spheroids' surfaces where they touch (6.5° at the half-way point; a push
+    # along the centre line would fire them sideways at about the impact speed): under a
+    # tenth of it, under 1 cm over the run; both discs turned by the impact (the same way:
+    # the contact forces are opposite at opposite levers)
     assert np.allclose(state.v[:, 2].mean(), -0.25, atol=1e-9)
     assert abs(state.v[:, 0].sum()) < 1e-9
-    assert abs(state.x[1, 0] - state.x[0, 0] - 0.15) < 2e-3
+    assert abs(state.v[1, 0] - state.v[0, 0]) < 0.05
+    assert abs(state.x[1, 0] - state.x[0, 0] - 0.15) < 1e-2
     assert state.omega[0, 1] * state.omega[1, 1] > 0.0
 
 

@@ -64,6 +64,10 @@ def _scenes():
                              [Material(stiffness=0.05, damping=0.0), Material(stiffness=1.0, bounce=0.4)],
                              Ground(), None),
         "pinned soft chain": ([chain], [Material(stiffness=0.8, damping=0.0)], None, {0: [0]}),
+        "rigid on rigid": ([rigid_box.__class__(**{**rigid_box.__dict__, "x": rigid_box.x - [0, 0, 0.3]}),
+                            rigid_box.__class__(**{**rigid_box.__dict__, "x": rigid_box.x - [0.03, 0, 0.12]})],
+                           [Material(stiffness=1.0, static_friction=0.4, dynamic_friction=0.3), Material(stiffness=1.0, bounce=0.3)],
+                           Ground(static_friction=0.5, dynamic_friction=0.4), None),
     }
 
 

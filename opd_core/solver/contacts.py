@@ -421,8 +421,8 @@ def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, 
 
 
 @parallel_kernel
-def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, bounce, mu_s,
-                  mu_k, rest_threshold, use_friction, sweeps, self_relax, skip, depth):
+def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, soft, bounce,
+                  mu_s, mu_k, rest_threshold, use_friction, sweeps, self_relax, skip, depth):
     """Contact (and friction) correction of each particle from all its contacts, added to dp.
 
     Between particles the update is Jacobi (each side takes its share w_i / (w_i + w_j) of the
@@ -442,7 +442,9 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
     other would jump apart at overlap / h.
 
     ``skip``ped particles (those of unpinned rigid bodies) are left to
-    :mod:`.rigid_contacts`; their partners here still take their own share.
+    :mod:`.rigid_contacts`, and so are a soft particle's contacts with them (the body's pass
+    moves both sides by equal and opposite impulses); other partners of theirs (a pinned
+    body's particles) still take their own share here.
     """
     n = p.shape[0]
     for i in prange(n):
@@ -456,6 +458,8 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
         for sweep in range(sweeps):
             for c in range(cand_count[i]):
                 j = cand_j[i, c]
+                if skip[j] and soft[i]:
+                    continue
                 nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
                 C0 = (nx * (p[i, 0] - p[j, 0]) + ny * (p[i, 1] - p[j, 1])
                       + nz * (p[i, 2] - p[j, 2]) - cand_h[i, c])
@@ -484,6 +488,8 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
         active = 0
         for c in range(cand_count[i]):
             j = cand_j[i, c]
+            if skip[j] and soft[i]:
+                continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
             rx = p[i, 0] - p[j, 0]
             ry = p[i, 1] - p[j, 1]
@@ -524,8 +530,8 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
 
 
 @parallel_kernel
-def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, bounce,
-                    rest_speed, skip, out):
+def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, soft,
+                    bounce, rest_speed, skip, out):
     """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
     solve's push-out gives no speed.
 
@@ -536,7 +542,9 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
     a separation faster than the target is cut (a contact pushes, never pulls), particle i by
     its share w_i / (w_i + w_j), Jacobi-averaged over its contacts into ``out`` (then copied to
     v by the driver). It only removes speed, so it cannot add energy: an overlap pushed out in
-    one short substep used to leave at overlap / h and fire a rigid body off a soft one."""
+    one short substep used to leave at overlap / h and fire a rigid body off a soft one. A soft
+    particle's contacts with ``skip``ped ones (unpinned rigid bodies) are left out: the body's
+    pass pushes both sides, and a cut on one side only would not conserve momentum."""
     n = x.shape[0]
     for i in prange(n):
         out[i, 0] = v_snap[i, 0]
@@ -551,6 +559,8 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
         active = 0
         for c in range(cand_count[i]):
             j = cand_j[i, c]
+            if skip[j] and soft[i]:
+                continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
             gap = (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1]) + nz * (x[i, 2] - x[j, 2])
                    - cand_h[i, c])

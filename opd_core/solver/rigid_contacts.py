@@ -119,7 +119,7 @@ PAIR_ROW = 2
 
 @kernel
 def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
-         cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p, mu_s, mu_k, bounce, shape):
+         cand_j, cand_n, cand_h, cand_count, contact_w, p, mu_s, mu_k, bounce, shape):
     """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
 
     The constraint is n·c_i ≥ level on the particle's centre c_i: for a plane {n·y = height}
@@ -144,14 +144,7 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
         return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
     j = cand_j[i, c]
     nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-    # a soft partner at its position before this iteration's pair corrections (``dp``): its
-    # own pass already took its share, this body takes the rest from the same state (Jacobi)
-    qx, qy, qz = p[j, 0], p[j, 1], p[j, 2]
-    if soft[j] and dp.shape[0] > 0:
-        qx -= dp[j, 0]
-        qy -= dp[j, 1]
-        qz -= dp[j, 2]
-    level = nx * qx + ny * qy + nz * qz + cand_h[i, c]
+    level = nx * p[j, 0] + ny * p[j, 1] + nz * p[j, 2] + cand_h[i, c]
     return (True, nx, ny, nz, level, contact_w[j], j, 0.5 * (mu_s[i] + mu_s[j]),
             0.5 * (mu_k[i] + mu_k[j]), 0.5 * (bounce[i] + bounce[j]))
 
@@ -199,124 +192,226 @@ def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx
 def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
                         inv_inertia, rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz,
                         g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n,
-                        cand_h, cand_count, body_s, soft, dp, contact_w, p, x, v, rest_speed,
-                        body_centre, body_quat, lam, sweeps, near, near_count, scratch, soft_push,
-                        depth):
-    """``sweeps`` Jacobi passes over the contacts of every active rigid body (module docstring):
-    the ground, its collider planes and its pair contacts with other bodies. Each pass computes
-    every contact's correction from the same pose and applies their mean (the normal ones, then
-    the static-friction ones), so the result does not depend on the order of the particles: a
-    box resting on its face stays level (one Gauss–Seidel pass in particle order tipped it, and
-    it walked sideways). A pair contact with particle j takes Δλ = C / (w + w_j) (w_j the
-    other side's inverse mass), as two-body XPBD: the other side moves by its own share in its
-    own pass (a soft particle in :func:`.contacts.pair_contacts`, another rigid body here), and
-    reads positions only (``p`` of the others is not written here: the driver calls this once
-    per pass and moves the rigid particles to their new poses in between, so every body sees
-    the others where they went). ``lam`` (N, R) accumulates each contact's normal λ (kg·m) over
-    the substep, ``depth`` the deepest penetration; ``scratch`` is (N, R); ``v`` holds the
-    velocities before the solve (gravity included) for telling impacts from resting contacts."""
+                        cand_h, cand_count, body_s, soft, contact_w, p, x, v, rest_speed, relax,
+                        body_centre, body_quat, lam, near, near_count, scratch,
+                        row_impulse, first, soft_push, depth):
+    """One Jacobi pass over the contacts of every active rigid body (module docstring): the
+    ground, its collider planes and its pair contacts with other bodies. A pass computes every
+    contact's correction from the same pose (the normal ones, then the static-friction ones),
+    so the result does not depend on the order of the particles: a box resting on its face
+    stays level (one Gauss–Seidel pass in particle order tipped it, and it walked sideways).
+    The body's mass is split over its n contacts (Tonge et al. 2012): each takes
+    Δλ = C / (n·w + w_j) and the body moves by their sum, which for a plane is the mean of the
+    single-contact corrections, and lets a light partner take its whole share in one pass (the
+    mean gave each of n soft partners only 1/n of it). The driver calls it a few times per iteration and moves the rigid
+    particles to their new poses in between, so every body sees the others where they went
+    (``p`` of the others is only read here).
+
+    A pair contact with particle j is two-body XPBD (w_j the other side's inverse mass).
+    Another rigid body moves by its own share in its own pass. A soft
+    partner is moved by *this* pass, by the opposite impulse: ``row_impulse`` (N, R, 3) sums
+    the impulse the body took from each soft row in this iteration (reset when ``first``), the
+    partner counts as displaced by −w_j × that (so the passes converge to the two-body
+    solution), and :func:`soft_partner_pushes` moves it there afterwards: equal and opposite,
+    so momentum is conserved (the soft side solving its share by itself, against the body's
+    pose, gave a box dropped on a soft one 30 % more momentum). Against a soft partner an
+    overlap that was already there at the substep's start is pushed out by the fraction
+    ``relax`` (as between particles, :func:`.contacts.pair_contacts`): the partner's velocity
+    comes from its positions.
+
+    ``lam`` (N, R) accumulates each contact's normal λ (kg·m) over the substep, ``depth`` the
+    deepest penetration; ``scratch`` (N, R) is work space; ``x``
+    holds the positions and ``v`` the velocities before the solve (gravity included), for
+    telling impacts from resting contacts."""
     for b in prange(body_ptr.shape[0] - 1):
         if not body_active[b]:
             continue
         inv_mass = 1.0 / body_mass[b]
         lo = body_ptr[b]
-        rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        for _sweep in range(sweeps):
-            # normal corrections (and, apart, those against soft partners)
-            px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            count = 0
+        if first:
             for a in range(lo, lo + near_count[b]):
                 i = near[a]
                 for k in range(_row_count(i, cand_count)):
-                    scratch[i, k] = 0.0
-                    found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
-                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p,
-                        mu_s, mu_k, bounce, shape)
-                    if not found or (j >= 0 and body_s[j] == b):
-                        continue
-                    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
-                    pen = level - (nx * cx + ny * cy + nz * cz)
-                    if not pen > 0.0:
-                        continue
-                    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
-                    rx = sx - body_centre[b, 0]
-                    ry = sy - body_centre[b, 1]
-                    rz = sz - body_centre[b, 2]
+                    for c in range(3):
+                        row_impulse[i, k, c] = 0.0
+        rot = quat_to_mat(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
+        # normal corrections: the penetrations first (their count splits the body's mass) ...
+        count = 0
+        for a in range(lo, lo + near_count[b]):
+            i = near[a]
+            for k in range(_row_count(i, cand_count)):
+                scratch[i, k] = 0.0
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
+                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
+                    mu_s, mu_k, bounce, shape)
+                if not found or (j >= 0 and body_s[j] == b):
+                    continue
+                cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                pen = level - (nx * cx + ny * cy + nz * cz)
+                if j >= 0 and soft[j]:
+                    # the partner where this pass's impulses put it, and an old overlap only
+                    # by the fraction relax (a fixed target of the substep)
+                    pen -= w_o * (nx * row_impulse[i, k, 0] + ny * row_impulse[i, k, 1]
+                                  + nz * row_impulse[i, k, 2])
                     depth[i] = max(depth[i], pen)
-                    dl = pen / (_generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry, rz,
-                                                          nx, ny, nz) + w_o)
-                    scratch[i, k] = dl
+                    old = cand_h[i, k - PAIR_ROW] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
+                                                     + nz * (x[i, 2] - x[j, 2]))
+                    if old > 0.0:
+                        pen -= (1.0 - relax) * old
+                if pen > 0.0:
+                    depth[i] = max(depth[i], pen)
+                    scratch[i, k] = pen
                     count += 1
-                    px += dl * nx
-                    py += dl * ny
-                    pz += dl * nz
-                    mx += ry * dl * nz - rz * dl * ny
-                    my += rz * dl * nx - rx * dl * nz
-                    mz += rx * dl * ny - ry * dl * nx
-                    if j >= 0 and soft[j]:
-                        spx += dl * nx
-                        spy += dl * ny
-                        spz += dl * nz
-                        smx += ry * dl * nz - rz * dl * ny
-                        smy += rz * dl * nx - rx * dl * nz
-                        smz += rx * dl * ny - ry * dl * nx
-            if count == 0:
+        if count == 0:
+            continue
+        # ... then Δλ = d / (count·w + w_j) each, their sum applied (mass splitting)
+        px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for a in range(lo, lo + near_count[b]):
+            i = near[a]
+            for k in range(_row_count(i, cand_count)):
+                pen = scratch[i, k]
+                if not pen > 0.0:
+                    continue
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
+                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
+                    mu_s, mu_k, bounce, shape)
+                cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+                rx = sx - body_centre[b, 0]
+                ry = sy - body_centre[b, 1]
+                rz = sz - body_centre[b, 2]
+                dl = pen / (count * _generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry,
+                                                              rz, nx, ny, nz) + w_o)
+                scratch[i, k] = dl
+                lam[i, k] += dl
+                px += dl * nx
+                py += dl * ny
+                pz += dl * nz
+                mx += ry * dl * nz - rz * dl * ny
+                my += rz * dl * nx - rx * dl * nz
+                mz += rx * dl * ny - ry * dl * nx
+                if j >= 0 and soft[j]:
+                    row_impulse[i, k, 0] += dl * nx
+                    row_impulse[i, k, 1] += dl * ny
+                    row_impulse[i, k, 2] += dl * nz
+                    spx += dl * nx
+                    spy += dl * ny
+                    spz += dl * nz
+                    smx += ry * dl * nz - rz * dl * ny
+                    smy += rz * dl * nx - rx * dl * nz
+                    smz += rx * dl * ny - ry * dl * nx
+        _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
+                               px, py, pz, mx, my, mz, 1.0)
+        # static friction of resting contacts (impacts: see rigid_body_velocities): the rows
+        # that hold first (an undone slip within μ_s × the normal λ it would have with the
+        # body's mass split over the normal corrections' count), whose count then splits it
+        rot = quat_to_mat(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
+        split = 0
+        for a in range(lo, lo + near_count[b]):
+            i = near[a]
+            for k in range(_row_count(i, cand_count)):
+                scratch[i, k] = 0.0
+                if not (lam[i, k] > 0.0 and _has_friction(i, k, use_ground, g_mu_s, g_mu_k, plane,
+                                                          plane_mu, cand_j, cand_count, soft,
+                                                          body_s, b, mu_s, mu_k)):
+                    continue
+                found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
+                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
+                    mu_s, mu_k, bounce, shape)
+                soft_row = j >= 0 and soft[j]
+                ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
+                    body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b, rot,
+                    i, nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row,
+                    row_impulse, k)
+                if t > 0.0 and (soft_row or t / (w + w_o) < ms * count * lam[i, k]):
+                    scratch[i, k] = 1.0
+                    split += 1
+        if split == 0:
+            continue
+        px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for a in range(lo, lo + near_count[b]):
+            i = near[a]
+            for k in range(_row_count(i, cand_count)):
+                if scratch[i, k] == 0.0:
+                    continue
+                found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
+                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
+                    mu_s, mu_k, bounce, shape)
+                soft_row = j >= 0 and soft[j]
+                ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
+                    body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b, rot,
+                    i, nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row,
+                    row_impulse, k)
+                dlt = t / (split * w + w_o)
+                if soft_row and not dlt < ms * lam[i, k]:
+                    # a soft partner acts at position level only (see rigid_body_velocities):
+                    # its dynamic friction too, Coulomb's μ_k λ against the slip
+                    dlt = min(mk * lam[i, k], dlt)
+                fx, fy, fz = -dlt * ux, -dlt * uy, -dlt * uz
+                px += fx
+                py += fy
+                pz += fz
+                mx += ry * fz - rz * fy
+                my += rz * fx - rx * fz
+                mz += rx * fy - ry * fx
+                if soft_row:
+                    row_impulse[i, k, 0] += fx
+                    row_impulse[i, k, 1] += fy
+                    row_impulse[i, k, 2] += fz
+                    spx += fx
+                    spy += fy
+                    spz += fz
+                    smx += ry * fz - rz * fy
+                    smy += rz * fx - rx * fz
+                    smz += rx * fy - ry * fx
+        _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
+                               px, py, pz, mx, my, mz, 1.0)
+
+
+@kernel
+def _has_friction(i, k, use_ground, g_mu_s, g_mu_k, plane, plane_mu, cand_j, cand_count, soft,
+                  body_s, b, mu_s, mu_k):
+    """Whether contact row k of particle i (of body b) takes friction in the position passes:
+    static friction, and dynamic friction against soft partners (see :func:`_static_friction`)."""
+    if k == GROUND_ROW:
+        return use_ground and 0.5 * (mu_s[i] + g_mu_s) > 0.0
+    if k == PLANE_ROW:
+        return plane.shape[0] > 0 and 0.5 * (mu_s[i] + plane_mu[i, 0]) > 0.0
+    j = cand_j[i, k - PAIR_ROW]
+    if body_s[j] == b:
+        return False
+    if soft[j]:
+        return 0.5 * (mu_s[i] + mu_s[j]) > 0.0 or 0.5 * (mu_k[i] + mu_k[j]) > 0.0
+    return 0.5 * (mu_s[i] + mu_s[j]) > 0.0
+
+
+@parallel_kernel
+def soft_partner_pushes(p, cand_j, cand_count, soft, rigid_contact, contact_w, row_impulse):
+    """Moves every soft particle by −w_j × the impulses the rigid bodies took from their
+    contacts with it in this iteration (:func:`rigid_body_contacts`): the opposite of what the
+    bodies got, so the pair conserves momentum."""
+    for j in prange(p.shape[0]):
+        if not soft[j] or contact_w[j] == 0.0:
+            continue
+        w = contact_w[j]
+        for c in range(cand_count[j]):
+            i = cand_j[j, c]
+            if not rigid_contact[i]:
                 continue
-            scale = 1.0 / count
-            normal_count = count
-            _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz,
-                         scale)
-            _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
-                                   px, py, pz, mx, my, mz, scale)
-            for a in range(lo, lo + near_count[b]):
-                i = near[a]
-                for k in range(_row_count(i, cand_count)):
-                    lam[i, k] += scale * scratch[i, k]
-            # static friction of resting contacts (impacts: see rigid_body_velocities)
-            px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            count = 0
-            for a in range(lo, lo + near_count[b]):
-                i = near[a]
-                for k in range(_row_count(i, cand_count)):
-                    if not lam[i, k] > 0.0:
-                        continue
-                    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
-                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                        plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, p,
-                        mu_s, mu_k, bounce, shape)
-                    soft_row = j >= 0 and soft[j]
-                    if not (found and (ms > 0.0 or (soft_row and mk > 0.0))):
-                        continue
-                    if j >= 0 and body_s[j] == b:
-                        continue
-                    fx, fy, fz, rx, ry, rz, rot = _static_friction(
-                        body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b,
-                        i, nx, ny, nz, ms * normal_count, lam[i, k], pre_v, pre_w, rest_speed,
-                        j, w_o, p, x, v, mk * normal_count, soft_row)
-                    if fx == 0.0 and fy == 0.0 and fz == 0.0:
-                        continue
-                    count += 1
-                    px += fx
-                    py += fy
-                    pz += fz
-                    mx += ry * fz - rz * fy
-                    my += rz * fx - rx * fz
-                    mz += rx * fy - ry * fx
-                    if j >= 0 and soft[j]:
-                        spx += fx
-                        spy += fy
-                        spz += fz
-                        smx += ry * fz - rz * fy
-                        smy += rz * fx - rx * fz
-                        smz += rx * fy - ry * fx
-            if count:
-                _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy,
-                             smz, 1.0 / count)
-                _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
-                                       px, py, pz, mx, my, mz, 1.0 / count)
+            k = _mirror_row(cand_j, cand_count, i, j)
+            if k < 0:
+                continue
+            p[j, 0] -= w * row_impulse[i, k, 0]
+            p[j, 1] -= w * row_impulse[i, k, 1]
+            p[j, 2] -= w * row_impulse[i, k, 2]
 
 
 @kernel
@@ -332,15 +427,15 @@ def _record_push(soft_push, b, inv_mass, inv_i, rot, px, py, pz, lx, ly, lz, sca
 
 
 @kernel
-def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, i,
-                     nx, ny, nz, mu_s, lam, pre_v, pre_w, rest_speed, j, w_o, p, x, v, mu_k,
-                     soft_row):
-    """Impulse (and lever arm, rotation) that undoes the tangential motion of contact i over
-    the substep relative to the other side (nothing for a plane, particle j's p − x for a pair)
-    if the contact is resting and the impulse is within μ_s λ; else zeros. The motion of the
+def _friction_slip(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, rot, i,
+                   nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row, row_impulse, k):
+    """Tangential slip of contact i over the substep relative to the other side: direction u,
+    length t (0 for an impact against a rigid side or a plane, whose friction is the velocity
+    pass's), the body's generalized inverse mass along u and the lever arm. The slip of the
     body-fixed material point now at the support point s is s − (T₀ + R₀ Rᵀ r) (Müller et al.
-    2020, eq. 27)."""
-    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+    2020, eq. 27), less particle j's motion p − x for a pair (a soft partner's including the
+    impulses of this iteration it has still to take, −w_j × ``row_impulse``)."""
+    cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
     sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
@@ -351,7 +446,7 @@ def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, 
         uy -= v[j, 1]
         uz -= v[j, 2]
     if not soft_row and ux * nx + uy * ny + uz * nz < -rest_speed:
-        return 0.0, 0.0, 0.0, rx, ry, rz, rot  # an impact: its friction is the velocity pass's
+        return 0.0, 0.0, 0.0, 0.0, 1.0, rx, ry, rz
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
     lx = r00 * rx + r10 * ry + r20 * rz
     ly = r01 * rx + r11 * ry + r21 * rz
@@ -364,20 +459,17 @@ def _static_friction(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, 
         dx -= p[j, 0] - x[j, 0]
         dy -= p[j, 1] - x[j, 1]
         dz -= p[j, 2] - x[j, 2]
+        if soft_row:
+            dx += w_o * row_impulse[i, k, 0]
+            dy += w_o * row_impulse[i, k, 1]
+            dz += w_o * row_impulse[i, k, 2]
     dn = dx * nx + dy * ny + dz * nz
     tx, ty, tz = dx - dn * nx, dy - dn * ny, dz - dn * nz
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
     if not t > 0.0:
-        return 0.0, 0.0, 0.0, rx, ry, rz, rot
+        return 0.0, 0.0, 0.0, 0.0, 1.0, rx, ry, rz
     ux, uy, uz = tx / t, ty / t, tz / t
-    dlt = t / (_generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o)
-    if not dlt < mu_s * lam:
-        if not soft_row:
-            return 0.0, 0.0, 0.0, rx, ry, rz, rot
-        # a soft partner acts at position level only (see rigid_body_velocities): its
-        # dynamic friction too, Coulomb's μ_k λ against the slip
-        dlt = min(mu_k * lam, dlt)
-    return -dlt * ux, -dlt * uy, -dlt * uz, rx, ry, rz, rot
+    return ux, uy, uz, t, _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz), rx, ry, rz
 
 
 @kernel
@@ -389,56 +481,80 @@ def _approach_velocity(pre_v, pre_w, b, rx, ry, rz):
 
 
 @kernel
-def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass, inv_i, i,
-                      nx, ny, nz, w_o, j, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0,
-                      v_pre, v_other, acc, row):
-    """One sequential-impulse update of contact (i, row) on the body velocity ``vel[b]`` =
-    (V, Ω), relative to the other side (at rest for a plane; particle j's ``v_other`` for a
-    pair, whose own pass applies its share).
+def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass, inv_i, i,
+                      nx, ny, nz, w_o, j, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0, v_pre,
+                      v, acc, row):
+    """One sequential-impulse update of contact (i, row) of body b on the body velocities
+    ``vel`` (B, 6) = (V, Ω), relative to the other side: at rest for a plane (j = −1); rigid
+    body ``bo`` ≥ 0, which takes the opposite impulse at the same point (so the pair exchanges
+    equal and opposite impulses and conserves momentum); or, for bo = −1, particle j moving at
+    v[j] with inverse mass ``w_o`` (a pinned body's particle).
 
     ``acc[i, row]`` = (J_n, J_t) holds the impulses accumulated so far (from 0): the normal one
     is clamped at 0 (a contact pushes, never pulls); the tangential one sticks while
     |J_t| ≤ μ_s J_n, else is cut to μ_k J_n.
     Repeated over the contacts, this converges to the simultaneous impact of all of them
     instead of an order-dependent one. The target relative normal velocity is −e·ṽ_n for a
-    contact that approached at ṽ_n faster than ``rest_speed`` before the solve (the body's
-    motion at the contact's start position against the other side's ``v_pre``), else 0: the
-    impulse only stops an approach (a push-out adds no speed). Asking a separating contact to
-    keep its old separation speed against the other side's *new* velocity pumped a rigid box
-    pressed between two soft ones up by 50 % per substep."""
+    contact that approached at ṽ_n faster than ``rest_speed`` before the solve (both sides'
+    motion at the contact's start position), else 0: the impulse only stops an approach (a
+    push-out adds no speed). Asking a separating contact to keep its old separation speed
+    pumped a rigid box pressed between two soft ones up by 50 % per substep."""
     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
     sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
     rz = sz - body_centre[b, 2]
-    ax, ay, az = _approach_velocity(pre_v, pre_w, b, sx - cx + x0[i, 0] - t0[b, 0],
-                                    sy - cy + x0[i, 1] - t0[b, 1], sz - cz + x0[i, 2] - t0[b, 2])
+    inv_mass = 1.0 / body_mass[b]
+    # the contact point at the substep's start (moved back with particle i)
+    qx, qy, qz = sx - cx + x0[i, 0], sy - cy + x0[i, 1], sz - cz + x0[i, 2]
+    ax, ay, az = _approach_velocity(pre_v, pre_w, b, qx - t0[b, 0], qy - t0[b, 1], qz - t0[b, 2])
     ox, oy, oz = 0.0, 0.0, 0.0
-    if j >= 0:
+    orx, ory, orz = 0.0, 0.0, 0.0
+    inv_mass_o = 0.0
+    rot_o = rot
+    if bo >= 0:
+        bx, by, bz = _approach_velocity(pre_v, pre_w, bo, qx - t0[bo, 0], qy - t0[bo, 1],
+                                        qz - t0[bo, 2])
+        ax -= bx
+        ay -= by
+        az -= bz
+        rot_o = quat_to_mat(body_quat[bo, 0], body_quat[bo, 1], body_quat[bo, 2], body_quat[bo, 3])
+        orx = sx - body_centre[bo, 0]
+        ory = sy - body_centre[bo, 1]
+        orz = sz - body_centre[bo, 2]
+        inv_mass_o = 1.0 / body_mass[bo]
+        ox, oy, oz = _body_point_velocity(vel, bo, orx, ory, orz)
+    elif j >= 0:
         ax -= v_pre[j, 0]
         ay -= v_pre[j, 1]
         az -= v_pre[j, 2]
-        ox, oy, oz = v_other[j, 0], v_other[j, 1], v_other[j, 2]
+        ox, oy, oz = v[j, 0], v[j, 1], v[j, 2]
     un = ax * nx + ay * ny + az * nz
     target = 0.0
     if -un > rest_speed:
         target = -e * un
-    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry - ox
-    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz - oy
-    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx - oz
-    vn = vx * nx + vy * ny + vz * nz
+    vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
+    vn = (vx - ox) * nx + (vy - oy) * ny + (vz - oz) * nz
     wn = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz) + w_o
+    if bo >= 0:
+        wn += _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz, nx, ny, nz)
     jn_old = acc[i, row, 0]
     jn = max(jn_old + (target - vn) / wn, 0.0)
     acc[i, row, 0] = jn
     d = jn - jn_old
     if d != 0.0:
         _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, d * nx, d * ny, d * nz)
+        if bo >= 0:
+            _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
+                                    -d * nx, -d * ny, -d * nz)
     if not (mu_k > 0.0 or mu_s > 0.0):
         return
-    vx = vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry - ox
-    vy = vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz - oy
-    vz = vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx - oz
+    vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
+    if bo >= 0:
+        ox, oy, oz = _body_point_velocity(vel, bo, orx, ory, orz)
+    vx -= ox
+    vy -= oy
+    vz -= oz
     vn = vx * nx + vy * ny + vz * nz
     tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
     vt = math.sqrt(tx * tx + ty * ty + tz * tz)
@@ -446,6 +562,9 @@ def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
     if vt > 0.0:
         ux, uy, uz = tx / vt, ty / vt, tz / vt
         wt = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o
+        if bo >= 0:
+            wt += _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz,
+                                            ux, uy, uz)
         k = vt / wt
         jx -= k * ux
         jy -= k * uy
@@ -462,6 +581,17 @@ def _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
     acc[i, row, 3] = jz
     if dx != 0.0 or dy != 0.0 or dz != 0.0:
         _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, dx, dy, dz)
+        if bo >= 0:
+            _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
+                                    -dx, -dy, -dz)
+
+
+@kernel
+def _body_point_velocity(vel, b, rx, ry, rz):
+    """V + Ω × r of body velocity row vel[b] = (V, Ω)."""
+    return (vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry,
+            vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz,
+            vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx)
 
 
 @kernel
@@ -478,68 +608,111 @@ def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz
     vel[b, 5] += az
 
 
-@parallel_kernel
-def rigid_body_velocities(x, v, omega, x0, shape, body_ptr, body_active, body_mass, inv_inertia,
-                          rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s,
-                          g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
-                          body_s, soft, dp, contact_w, v_pre, v_other, body_centre, body_quat, t0,
-                          q0, pre_v, pre_w, inv_h, rest_speed, lam, sweeps, first, near, near_count,
-                          soft_push, active, acc, vel):
-    """Velocity pass of the rigid-body contacts (module docstring): bodies with a contact this
-    substep start from their velocity before the solve plus their soft partners' push / h, then
-    ``sweeps`` sequential-impulse passes of every other contact's restitution and Coulomb
-    friction, and their particles v_i = V + Ω × (x_i − T), ω_i = Ω. ``x0`` are the positions at the substep's start, ``t0``/``q0`` the body poses
-    there, ``pre_*`` the body velocities before the solve (gravity included), ``v_pre`` every
-    particle's velocity before the solve and ``v_other`` after it (a copy: the other bodies'
-    rows are read, never the ones being written). The driver calls it a few times, refreshing
-    ``v_other`` in between so that two rigid bodies in contact see each other's new velocity;
-    ``first`` starts the body velocities ``vel`` (B, 6) from the velocities before the solve
-    and the accumulated impulses ``acc`` (N, R, 4) from 0; ``active`` (N·R,) is scratch."""
-    for b in prange(body_ptr.shape[0] - 1):
+@kernel
+def _mirror_row(cand_j, cand_count, j, i):
+    """Row of particle j's table that holds its pair contact with i, or −1."""
+    for c in range(cand_count[j]):
+        if cand_j[j, c] == i:
+            return PAIR_ROW + c
+    return -1
+
+
+@kernel
+def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, rest_rel, mu_s,
+                          mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
+                          g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count, body_s,
+                          soft, contact_w, x, v, v_pre, x0, body_centre, body_quat, t0, pre_v,
+                          pre_w, inv_h, rest_speed, lam, sweeps, near, near_count, soft_push,
+                          active, row_count, acc, vel, touched):
+    """Velocity pass of the rigid-body contacts (module docstring), all bodies together.
+
+    The closed contacts (λ > 0 in the position passes) of every active rigid body are listed
+    in its own segment of ``active`` (R rows per particle fit; ``row_count`` per body). A pair
+    contact between two active rigid bodies is listed once, by the side with the lower particle
+    index, and exchanges equal and opposite impulses (each body solving its own side against
+    the other's velocity, in parallel, kept the relative velocity right but not the momentum: a
+    box dropped on another gained 30 % of its momentum sideways). Soft partners are not listed:
+    they act through their push. Bodies with a contact (``touched``) start from their velocity
+    before the solve plus their soft partners' push / h; then ``sweeps`` Gauss–Seidel passes
+    of sequential impulses over all listed contacts, body by body in index order, so the result
+    does not depend on the thread count. ``acc`` (N, R, 4) holds the accumulated impulses,
+    ``vel`` (B, 6) the body velocities (V, Ω). Serial: a scene has few rigid bodies and each
+    body touches with few particles; :func:`set_body_velocities` then writes the particles."""
+    rows = lam.shape[1]
+    nb = body_ptr.shape[0] - 1
+    for b in range(nb):
+        touched[b] = False
+        row_count[b] = 0
+    for b in range(nb):
         if not body_active[b]:
             continue
-        # the body's closed contacts, listed in its own segment of ``active`` (R rows per
-        # particle fit), so the sweeps visit only them
-        rows = lam.shape[1]
         base = body_ptr[b] * rows
         count = 0
-        touching = False
         for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
             i = near[a]
             for k in range(_row_count(i, cand_count)):
-                if lam[i, k] > 0.0:
-                    touching = True
-                    if k >= PAIR_ROW and soft[cand_j[i, k - PAIR_ROW]]:
-                        continue  # a soft partner acts through its push (see below)
-                    active[base + count] = i * rows + k
-                    count += 1
-                    if first:
-                        for c in range(4):
-                            acc[i, k, c] = 0.0
-        if not touching:
-            continue
-        inv_mass = 1.0 / body_mass[b]
-        if first:
+                closed = lam[i, k] > 0.0
+                if k >= PAIR_ROW:
+                    j = cand_j[i, k - PAIR_ROW]
+                    if soft[j]:
+                        if closed:
+                            touched[b] = True
+                        continue  # a soft partner acts through its push (see above)
+                    bo = body_s[j]
+                    if bo == b:
+                        continue
+                    if body_active[bo]:
+                        if not closed:
+                            m = _mirror_row(cand_j, cand_count, j, i)
+                            closed = m >= 0 and lam[j, m] > 0.0
+                        if closed:
+                            touched[bo] = True
+                        if j < i:
+                            closed = False  # j's side lists it
+                if not closed:
+                    continue
+                touched[b] = True
+                active[base + count] = i * rows + k
+                count += 1
+                for c in range(4):
+                    acc[i, k, c] = 0.0
+        row_count[b] = count
+    for b in range(nb):
+        if touched[b]:
             # from the velocity before the solve: the position solve's push-out moves the body
             # but gives it no speed (split impulses), so an old overlap pushed out in one short
-            # substep cannot fire bodies apart
-            # ... except the push of soft partners: a soft particle pressed by a rigid body is
-            # one of many held by springs, and its push is how the body feels their support
+            # substep cannot fire bodies apart ... except the push of soft partners: a soft
+            # particle pressed by a rigid body is one of many held by springs, and its push is
+            # how the body feels their support
             for k in range(3):
                 vel[b, k] = pre_v[b, k] + soft_push[b, k] * inv_h
                 vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
-        for _sweep in range(sweeps):
-            for a in range(base, base + count):
+    for _sweep in range(sweeps):
+        for b in range(nb):
+            base = body_ptr[b] * rows
+            for a in range(base, base + row_count[b]):
                 i = active[a] // rows
                 k = active[a] - i * rows
                 found, nx, ny, nz, level, w_o, j, ms, mk, e = _row(
                     i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, soft, dp, contact_w, x,
+                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
                     mu_s, mu_k, bounce, shape)
-                _velocity_contact(vel, b, body_centre, body_quat, rest_rel, shape, inv_mass,
+                bo = -1
+                if j >= 0 and body_active[body_s[j]]:
+                    bo = body_s[j]
+                    w_o = 0.0
+                _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
-                                  pre_v, pre_w, x0, t0, v_pre, v_other, acc, k)
-        for i in range(body_ptr[b], body_ptr[b + 1]):
+                                  pre_v, pre_w, x0, t0, v_pre, v, acc, k)
+
+
+@parallel_kernel
+def set_body_velocities(x, v, omega, body_s, touched, body_centre, vel):
+    """v_i = V + Ω × (x_i − T), ω_i = Ω for the particles of the bodies the velocity pass
+    touched."""
+    for i in prange(x.shape[0]):
+        b = body_s[i]
+        if touched[b]:
             set_rigid_velocity(v, omega, x, i, body_centre[b, 0], body_centre[b, 1],
                                body_centre[b, 2], vel[b, 0], vel[b, 1], vel[b, 2], vel[b, 3],
                                vel[b, 4], vel[b, 5])

@@ -63,13 +63,11 @@ BODY_GOAL_WEIGHT = 0.2
 #: warm start (the first particle's orientation) can be far from a bent body's best rotation,
 #: and one fit per body per iteration is cheap.
 BODY_ROTATION_ITERATIONS = 8
-#: Sequential-impulse sweeps over a rigid body's contacts in the velocity pass
-#: (rigid_contacts.rigid_body_velocities): a box resting on its face keeps 1e-10 m/s (8: 1e-6,
-#: enough to creep 20 µm in 2 s), and a face landing flat shares its impact.
+#: Sequential-impulse sweeps over the rigid bodies' contacts in the velocity pass
+#: (rigid_contacts.rigid_body_velocities, Gauss–Seidel over all bodies): a box resting on its
+#: face keeps 1e-10 m/s (8: 1e-6, enough to creep 20 µm in 2 s), and a face landing flat
+#: shares its impact.
 RIGID_VELOCITY_SWEEPS = 16
-#: Rounds of the velocity pass between rigid bodies in contact, each seeing the others' latest
-#: velocities (× RIGID_VELOCITY_SWEEPS sweeps over a body's own contacts).
-RIGID_VELOCITY_ROUNDS = 4
 #: Jacobi passes over a rigid body's contacts per iteration (rigid_contacts.rigid_body_contacts;
 #: the rigid particles follow their bodies between passes).
 RIGID_POSITION_SWEEPS = 4
@@ -200,8 +198,9 @@ class Simulator:
             self.impulses = z((n, rows, 4))
             self.active_rows = np.zeros(n * rows, dtype=np.int64)
             self.soft_push = z((nb, 6))
-            # soft partners' pair corrections of the iteration (dp) if there are pairs
-            self._pair_dp = self.dp if model.uses_pairs and model.uses_soft else z((0, 3))
+            # impulses of the rigid bodies' contacts with soft particles, per iteration
+            self._soft_partners = model.uses_pairs and model.uses_soft
+            self.row_impulse = z((n, rows, 3))
             self.near = np.zeros(n, dtype=np.int64)
             self.near_count = np.zeros(nb, dtype=np.int64)
             self.near_margin = 0.1 * float(model.bound_s.mean())
@@ -210,6 +209,8 @@ class Simulator:
             self.t0, self.q0 = z((nb, 3)), z((nb, 4))
             self.pre_v, self.pre_w = z((nb, 3)), z((nb, 3))
             self.body_vel = z((nb, 6))
+            self.row_count = np.zeros(nb, dtype=np.int64)
+            self.touched = np.zeros(nb, dtype=np.bool_)
             self.no_planes = z((0, 4))
             self.no_plane_mu = z((0, 2))
             self.no_cand_j = np.zeros((0, 1), dtype=np.int64)
@@ -410,7 +411,8 @@ class Simulator:
                                          self.collider_mu)
             if model.uses_pairs:
                 C.pair_contacts(p, x, self.dp, self.cand_j, self.cand_n, self.cand_h,
-                                self.cand_count, model.contact_w_s, model.body_s, model.bounce_s,
+                                self.cand_count, model.contact_w_s, model.body_s, model.soft_s,
+                                model.bounce_s,
                                 model.mu_s_s, model.mu_k_s, self.rest_threshold,
                                 model.uses_friction, CONTACT_SWEEPS, self.self_relax,
                                 model.planar_s, self.depth_pairs)
@@ -422,6 +424,10 @@ class Simulator:
                 self._rigid_fit(p)
                 if model.uses_rigid_contacts:
                     self._rigid_contacts()
+                    if self._soft_partners:
+                        RC.soft_partner_pushes(p, self.cand_j, self.cand_count, model.soft_s,
+                                               model.planar_s, model.contact_w_s,
+                                               self.row_impulse)
                 SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.rigid_s, self.body_centre, self.body_quat)
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
@@ -434,8 +440,8 @@ class Simulator:
             # which then sees the particles' final velocities)
             self.v_other[:] = v
             C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
-                              self.cand_h, self.cand_count, model.contact_w_s, model.bounce_s,
-                              self.rest_speed, model.planar_s, v)
+                              self.cand_h, self.cand_count, model.contact_w_s, model.soft_s,
+                              model.bounce_s, self.rest_speed, model.planar_s, v)
         if model.uses_rigid_contacts:
             self._rigid_contact_velocities()
         if self.uses_damping:
@@ -472,15 +478,16 @@ class Simulator:
         """Contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
         model = self.model
         tables = self._contact_tables()
-        for _ in range(RIGID_POSITION_SWEEPS):
+        for sweep in range(RIGID_POSITION_SWEEPS):
             RC.rigid_body_contacts(self.t0, self.q0, self.pre_v, self.pre_w, self.shape,
                                    model.body_ptr_s, model.body_planar, model.body_mass,
                                    model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
                                    model.mu_k_s, model.bounce_s, *tables, model.body_s,
-                                   model.soft_s, self._pair_dp, model.contact_w_s, self.p, self.x,
-                                   self.v, self.rest_speed, self.body_centre, self.body_quat,
-                                   self.contact_lam, 1, self.near, self.near_count,
-                                   self.contact_scratch, self.soft_push, self.depth_rigid)
+                                   model.soft_s, model.contact_w_s, self.p, self.x, self.v,
+                                   self.rest_speed, self.self_relax, self.body_centre,
+                                   self.body_quat, self.contact_lam, self.near, self.near_count,
+                                   self.contact_scratch, self.row_impulse,
+                                   sweep == 0, self.soft_push, self.depth_rigid)
             # the others see this body where it went (Jacobi between bodies, in passes)
             if model.uses_inter_body:
                 SM.rigid_apply(self.p, self.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
@@ -488,21 +495,17 @@ class Simulator:
 
     def _rigid_contact_velocities(self) -> None:
         model = self.model
-        tables = self._contact_tables()
-        rounds = RIGID_VELOCITY_ROUNDS if model.uses_inter_body else 1
-        for k in range(rounds):
-            self.v_other[:] = self.v
-            RC.rigid_body_velocities(self.x, self.v, self.omega, self.x0, self.shape,
-                                     model.body_ptr_s, model.body_planar, model.body_mass,
-                                     model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
-                                     model.mu_k_s, model.bounce_s, *tables, model.body_s,
-                                     model.soft_s, self._pair_dp, model.contact_w_s, self.v_pre,
-                                     self.v_other,
-                                     self.body_centre, self.body_quat, self.t0, self.q0,
-                                     self.pre_v, self.pre_w, 1.0 / self.h, self.rest_speed,
-                                     self.contact_lam, RIGID_VELOCITY_SWEEPS, k == 0,
-                                     self.near, self.near_count, self.soft_push,
-                                     self.active_rows, self.impulses, self.body_vel)
+        RC.rigid_body_velocities(self.shape, model.body_ptr_s, model.body_planar, model.body_mass,
+                                 model.body_inv_inertia, model.rest_rel_s, model.mu_s_s,
+                                 model.mu_k_s, model.bounce_s, *self._contact_tables(),
+                                 model.body_s, model.soft_s, model.contact_w_s,
+                                 self.x, self.v, self.v_pre, self.x0, self.body_centre,
+                                 self.body_quat, self.t0, self.pre_v, self.pre_w, 1.0 / self.h,
+                                 self.rest_speed, self.contact_lam, RIGID_VELOCITY_SWEEPS,
+                                 self.near, self.near_count, self.soft_push, self.active_rows,
+                                 self.row_count, self.impulses, self.body_vel, self.touched)
+        RC.set_body_velocities(self.x, self.v, self.omega, model.body_s, self.touched,
+                               self.body_centre, self.body_vel)
 
     def _body_spin(self) -> None:
         """Centre and angular velocity of each body for the prediction: a rigid body's pose
