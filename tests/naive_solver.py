@@ -268,25 +268,25 @@ class NaiveSolver:
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
         snap = v.copy()
+
+        def closed(i):
+            return [(j, nrm, hs) for j, nrm, hs in pairs[i]
+                    if not (md.soft_s[i] and md.planar_s[j]) and nrm @ (x[i] - x[j]) - hs < 0.01 * hs]
+
+        counts = [0 if md.planar_s[i] else len(closed(i)) for i in range(md.particle_count)]
         for i in range(md.particle_count):
             wi = md.contact_w_s[i]
             if wi == 0 or md.planar_s[i] or not pairs[i]:
                 continue
-            total, active = np.zeros(3), 0
-            for j, nrm, hs in pairs[i]:
-                if md.soft_s[i] and md.planar_s[j]:
-                    continue  # the rigid body's pass pushed both sides
-                if not nrm @ (x[i] - x[j]) - hs < 0.01 * hs:
-                    continue
+            total = np.zeros(3)
+            for j, nrm, hs in closed(i):
                 un = nrm @ (v_pre[i] - v_pre[j])
                 target = un if un >= 0 else (0.0 if -un <= rest_speed
                                              else -0.5 * (md.bounce_s[i] + md.bounce_s[j]) * un)
                 vn = nrm @ (snap[i] - snap[j])
-                active += 1
                 if vn > target:
-                    total += (target - vn) * wi / (wi + md.contact_w_s[j]) * nrm
-            if active:
-                v[i] = snap[i] + total / active
+                    total += (target - vn) * wi / (counts[i] * wi + counts[j] * md.contact_w_s[j]) * nrm
+            v[i] = snap[i] + total
 
     def rigid_contact_velocities(self, x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w, lam, pairs):
         """Sequential impulses over all rigid bodies' contacts (Gauss–Seidel, body by body):
@@ -544,58 +544,49 @@ class NaiveSolver:
                     else:
                         dp[i] += corr
             if md.uses_pairs:
-                add = np.zeros((n, 3))
-                for i in range(n):
-                    wi = md.contact_w_s[i]
-                    if wi == 0.0 or md.planar_s[i]:
-                        continue
-                    own = np.zeros(3)
-                    by_body = [md.soft_s[i] and md.planar_s[j] for j, _n, _h in pairs[i]]
-                    for _sweep in range(2):
-                        for (j, nrm, hs), skip in zip(pairs[i], by_body):
-                            if skip:
+                from opd_core.solver.simulator import CONTACT_PASSES
+
+                for pass_ in range(CONTACT_PASSES):  # Jacobi passes, applied in between
+                    add = np.zeros((n, 3))
+
+                    def handled(i, j):  # a soft particle's contacts with an unpinned rigid body
+                        return md.soft_s[i] and md.planar_s[j]
+
+                    counts = [0 if md.planar_s[i] else
+                              sum(1 for j, nrm, hs in pairs[i] if not handled(i, j) and nrm @ (p[i] - p[j]) - hs < 0)
+                              for i in range(n)]
+                    for i in range(n):
+                        wi = md.contact_w_s[i]
+                        if wi == 0.0 or md.planar_s[i]:
+                            continue
+                        for j, nrm, hs in pairs[i]:
+                            if handled(i, j):
                                 continue  # the rigid body's pass pushes both
-                            c0 = nrm @ (p[i] - p[j]) - hs
-                            if c0 >= 0:
+                            cval = nrm @ (p[i] - p[j]) - hs
+                            if cval >= 0:
                                 continue
+                            pen = -cval
+                            weight = wi / (counts[i] * wi + counts[j] * md.contact_w_s[j])
                             old = hs - nrm @ (x[i] - x[j])  # overlap at the substep's start
-                            if old > 0:
-                                c0 = min(c0 + (1.0 - self.self_relax) * old, 0.0)
-                                if c0 >= 0:
-                                    continue
-                            share = wi / (wi + md.contact_w_s[j])
-                            cval = c0 + nrm @ own - (1.0 - share) * c0
-                            if cval < 0:
-                                own = own - cval * nrm
-                    total, active = np.zeros(3), 0
-                    for (j, nrm, hs), skip in zip(pairs[i], by_body):
-                        if skip:
-                            continue
-                        cval = nrm @ (p[i] - p[j]) - hs
-                        if cval >= 0:
-                            continue
-                        pen = -cval
-                        share = wi / (wi + md.contact_w_s[j])
-                        u = (p[i] - x[i]) - (p[j] - x[j])
-                        un = u @ nrm
-                        corr = np.zeros(3)
-                        if -un > self.rest_threshold:
-                            corr = corr + max(0.5 * (md.bounce_s[i] + md.bounce_s[j]) * (-2 * un - pen), 0.0) * nrm
-                        if md.uses_friction and md.body_s[i] != md.body_s[j]:
-                            tan = u - un * nrm
-                            t = np.linalg.norm(tan)
-                            if t > 0:
-                                ms = 0.5 * (md.mu_s_s[i] + md.mu_s_s[j])
-                                mk = 0.5 * (md.mu_k_s[i] + md.mu_k_s[j])
-                                corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
-                        total += share * corr
-                        active += 1
-                    if active:
-                        add[i] = own + total / active
-                dp += add
-                for i in range(n):
-                    if md.soft_s[i]:
-                        p[i] += add[i]
+                            push = max(pen - (1.0 - self.self_relax) * old, 0.0) if old > 0 else pen
+                            u = (p[i] - x[i]) - (p[j] - x[j])
+                            un = u @ nrm
+                            if -un > self.rest_threshold:
+                                push += max(0.5 * (md.bounce_s[i] + md.bounce_s[j]) * (-2 * un - pen), 0.0)
+                            corr = push * nrm
+                            if md.uses_friction and md.body_s[i] != md.body_s[j]:
+                                tan = u - un * nrm
+                                t = np.linalg.norm(tan)
+                                if t > 0:
+                                    ms = 0.5 * (md.mu_s_s[i] + md.mu_s_s[j])
+                                    mk = 0.5 * (md.mu_k_s[i] + md.mu_k_s[j])
+                                    corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
+                            add[i] += weight * corr
+                    for i in range(n):
+                        if md.soft_s[i]:
+                            p[i] += add[i]
+                        else:
+                            dp[i] += add[i]
             if md.uses_rigid:
                 self.rigid_fit(p, qp, dp, centre, quat, contacts)
         new_v = (p - x) / h

@@ -28,6 +28,8 @@ def test_mass_ratio_1000_stacked():
 
 
 def test_deeply_interpenetrating_bodies_separate_without_exploding():
+    # (that they do not explode is checked in test_stability.py; here: they come apart, which
+    # they do not yet: their particles settle interlocked, centres still 0.09 m apart)
     a = ball(0.2, 0.1, centre=(0, 0, 0.3))
     b = ball(0.2, 0.1, centre=(0.1, 0, 0.3))  # centres 0.1 apart: half inside each other
     run = Run([a, b], [Material(stiffness=0.5), Material(stiffness=0.5)], SolverSettings(), Ground(),

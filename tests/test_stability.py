@@ -166,6 +166,26 @@ def test_coincident_particle_centres():
     run.check_sane(drop_height=0.3)
 
 
+def test_deeply_interpenetrating_bodies_do_not_explode():
+    """Two soft balls started half inside each other (centres 0.1 apart, radius 0.2). Bounds:
+    no guard event, speeds below 3 particle sizes per frame, and without gravity and ground the
+    total momentum stays zero to round-off (the pair contacts' mass splitting gives both sides
+    of a contact the same impulse; before, the pair drove itself to 15 m/s). That they also
+    *separate* is still pending (tests/pending_stability.py): their particles settle
+    interlocked."""
+    a = ball(0.2, 0.1, centre=(0, 0, 0.3))
+    b = ball(0.2, 0.1, centre=(0.1, 0, 0.3))
+    mats = [Material(stiffness=0.5), Material(stiffness=0.5)]
+    run = Run([a, b], mats, SolverSettings(), Ground(), frames=48)
+    assert run.guard is None
+    assert run.max_speed() < 3 * run.r * 24
+    free = Run([a, b], mats, SolverSettings(gravity=(0.0, 0.0, 0.0)), None, frames=24)
+    assert free.guard is None
+    momentum = (free.masses[:, None] * free.state.v).sum(0)
+    assert np.abs(momentum).max() < 1e-9 * free.masses.sum() * free.max_speed()
+    assert free.max_speed() < 3 * free.r * 24
+
+
 # ----------------------------------------------------------------------------- fast impacts
 def test_50_mps_into_the_ground():
     g = box(3, 3, 3, 0.1, origin=(0, 0, 0.5))

@@ -421,16 +421,42 @@ def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, 
 
 
 @parallel_kernel
-def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, soft, bounce,
-                  mu_s, mu_k, rest_threshold, use_friction, sweeps, self_relax, skip, depth):
-    """Contact (and friction) correction of each particle from all its contacts, added to dp.
+def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance, out):
+    """Number of closed pair contacts of each particle: gap n·(p_i − p_j) − H below
+    ``tolerance`` × H, leaving out a soft particle's contacts with ``skip``ped ones (see
+    :func:`pair_contacts`). The condition is the same from both sides of a pair."""
+    for i in prange(p.shape[0]):
+        k = 0
+        if not skip[i]:
+            for c in range(cand_count[i]):
+                j = cand_j[i, c]
+                if skip[j] and soft[i]:
+                    continue
+                gap = (cand_n[i, c, 0] * (p[i, 0] - p[j, 0]) + cand_n[i, c, 1] * (p[i, 1] - p[j, 1])
+                       + cand_n[i, c, 2] * (p[i, 2] - p[j, 2]) - cand_h[i, c])
+                if gap < tolerance * cand_h[i, c]:
+                    k += 1
+        out[i] = k
 
-    Between particles the update is Jacobi (each side takes its share w_i / (w_i + w_j) of the
-    violation, the other side the rest). Over one particle's own contacts it is Gauss–Seidel in
-    candidate order, ``sweeps`` times: a particle wedged between several others (or against a
-    pinned wall of spheres) gets a correction that resolves all of them, not their mean, so a
-    fast body cannot end a substep half inside another and slip through on the next one.
-    Friction then uses each contact's penetration, Jacobi-averaged over the active contacts.
+
+@parallel_kernel
+def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, soft, bounce,
+                  mu_s, mu_k, rest_threshold, use_friction, self_relax, skip, counts, first, depth):
+    """One Jacobi pass: the contact (and friction) correction of each particle from all its
+    contacts, into ``out`` (the driver applies it and repeats: a particle wedged between
+    several others, or a fast one against a wall of pinned particles, needs a few passes to
+    resolve them all, not their mean). ``depth`` records the deepest penetration when ``first``.
+
+    Jacobi between particles with mass splitting (Tonge et al. 2012), the same for both sides
+    of a pair: each particle's mass is split over its k closed contacts (``counts``, from
+    :func:`contact_counts`), so contact (i, j) with penetration C takes
+    Δλ = C / (k_i w_i + k_j w_j), i moves by w_i Δλ n and j by the opposite: the pair exchanges
+    equal and opposite impulses (momentum is conserved), a particle against a pinned one moves
+    by the mean of its contacts' corrections, a light one against a heavy one takes its whole
+    share. (A Gauss–Seidel pass over each particle's own contacts, or the mean over each one's
+    own count, gave the two sides of a pair different impulses: two soft balls started half
+    inside each other drove themselves to 15 m/s.) Restitution and friction take the same
+    weights.
 
     Self contacts are frictionless: in a squeezed soft body they are mostly interior particles
     pressed together, and friction there would lock the body in its squeezed shape.
@@ -449,66 +475,45 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
     n = p.shape[0]
     for i in prange(n):
         wi = contact_w[i]
-        depth[i] = 0.0
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+        out[i, 2] = 0.0
+        if first:
+            depth[i] = 0.0
         if wi == 0.0 or cand_count[i] == 0 or skip[i]:
             continue
-        ox = 0.0
-        oy = 0.0
-        oz = 0.0
-        for sweep in range(sweeps):
-            for c in range(cand_count[i]):
-                j = cand_j[i, c]
-                if skip[j] and soft[i]:
-                    continue
-                nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-                C0 = (nx * (p[i, 0] - p[j, 0]) + ny * (p[i, 1] - p[j, 1])
-                      + nz * (p[i, 2] - p[j, 2]) - cand_h[i, c])
-                if C0 >= 0.0:
-                    continue
-                # resolve the substep's approach fully and an overlap already there at x only
-                # by the fraction self_relax: the residual (1 − relax)·old is a fixed target
-                # of the substep, so more iterations do not push out more
-                old = cand_h[i, c] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
-                                      + nz * (x[i, 2] - x[j, 2]))
-                if old > 0.0:
-                    C0 = min(C0 + (1.0 - self_relax) * old, 0.0)
-                    if C0 >= 0.0:
-                        continue
-                # the other side moves away by its share (1 − s)·pen in its own row
-                share = wi / (wi + contact_w[j])
-                C = C0 + nx * ox + ny * oy + nz * oz - (1.0 - share) * C0
-                if C >= 0.0:
-                    continue
-                ox -= C * nx
-                oy -= C * ny
-                oz -= C * nz
         sx = 0.0
         sy = 0.0
         sz = 0.0
-        active = 0
         for c in range(cand_count[i]):
             j = cand_j[i, c]
             if skip[j] and soft[i]:
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-            rx = p[i, 0] - p[j, 0]
-            ry = p[i, 1] - p[j, 1]
-            rz = p[i, 2] - p[j, 2]
-            C = nx * rx + ny * ry + nz * rz - cand_h[i, c]
+            C = (nx * (p[i, 0] - p[j, 0]) + ny * (p[i, 1] - p[j, 1]) + nz * (p[i, 2] - p[j, 2])
+                 - cand_h[i, c])
             if C >= 0.0:
                 continue
             pen = -C
-            depth[i] = max(depth[i], pen)
-            share = wi / (wi + contact_w[j])
+            if first:
+                depth[i] = max(depth[i], pen)
+            weight = wi / (counts[i] * wi + counts[j] * contact_w[j])
+            # resolve the substep's approach fully and an overlap already there at x only by
+            # the fraction self_relax: the residual (1 − relax)·old is the substep's target
+            old = cand_h[i, c] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
+                                  + nz * (x[i, 2] - x[j, 2]))
+            push = pen
+            if old > 0.0:
+                push = max(pen - (1.0 - self_relax) * old, 0.0)
             ux = (p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0])
             uy = (p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1])
             uz = (p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])
             un = ux * nx + uy * ny + uz * nz
             if -un > rest_threshold:
-                e = max(0.5 * (bounce[i] + bounce[j]) * (-2.0 * un - pen), 0.0)
-                sx += share * e * nx
-                sy += share * e * ny
-                sz += share * e * nz
+                push += max(0.5 * (bounce[i] + bounce[j]) * (-2.0 * un - pen), 0.0)
+            sx += weight * push * nx
+            sy += weight * push * ny
+            sz += weight * push * nz
             if use_friction and body_s[i] != body_s[j]:
                 tx = ux - un * nx
                 ty = uy - un * ny
@@ -518,20 +523,29 @@ def pair_contacts(p, x, dp, cand_j, cand_n, cand_h, cand_count, contact_w, body_
                     ms = 0.5 * (mu_s[i] + mu_s[j])
                     mk = 0.5 * (mu_k[i] + mu_k[j])
                     f = 1.0 if t < ms * pen else min(mk * pen / t, 1.0)
-                    sx -= share * f * tx
-                    sy -= share * f * ty
-                    sz -= share * f * tz
-            active += 1
-        if active > 0:
-            inv = 1.0 / active
-            dp[i, 0] += ox + sx * inv
-            dp[i, 1] += oy + sy * inv
-            dp[i, 2] += oz + sz * inv
+                    sx -= weight * f * tx
+                    sy -= weight * f * ty
+                    sz -= weight * f * tz
+        out[i, 0] = sx
+        out[i, 1] = sy
+        out[i, 2] = sz
+
+
+@parallel_kernel
+def apply_pair_corrections(p, dp, out, soft):
+    """A pass of :func:`pair_contacts`: soft particles move by it, the others (a pinned
+    body's) add it to their contact corrections ``dp`` for the body fit."""
+    for i in prange(p.shape[0]):
+        for k in range(3):
+            if soft[i]:
+                p[i, k] += out[i, k]
+            else:
+                dp[i, k] += out[i, k]
 
 
 @parallel_kernel
 def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, soft,
-                    bounce, rest_speed, skip, out):
+                    bounce, rest_speed, skip, counts, out):
     """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
     solve's push-out gives no speed.
 
@@ -540,8 +554,9 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
     its target: e × the approach speed for a contact that approached before the solve
     (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not. Only
     a separation faster than the target is cut (a contact pushes, never pulls), particle i by
-    its share w_i / (w_i + w_j), Jacobi-averaged over its contacts into ``out`` (then copied to
-    v by the driver). It only removes speed, so it cannot add energy: an overlap pushed out in
+    w_i / (k_i w_i + k_j w_j) of it with the two sides' closed-contact ``counts`` (mass
+    splitting, equal and opposite as in :func:`pair_contacts`), into ``out`` (then copied to v
+    by the driver). It only removes speed, so it cannot add energy: an overlap pushed out in
     one short substep used to leave at overlap / h and fire a rigid body off a soft one. A soft
     particle's contacts with ``skip``ped ones (unpinned rigid bodies) are left out: the body's
     pass pushes both sides, and a cut on one side only would not conserve momentum."""
@@ -556,7 +571,6 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
         sx = 0.0
         sy = 0.0
         sz = 0.0
-        active = 0
         for c in range(cand_count[i]):
             j = cand_j[i, c]
             if skip[j] and soft[i]:
@@ -573,14 +587,11 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
                 target = 0.0 if -un <= rest_speed else -0.5 * (bounce[i] + bounce[j]) * un
             vn = (nx * (v_snap[i, 0] - v_snap[j, 0]) + ny * (v_snap[i, 1] - v_snap[j, 1])
                   + nz * (v_snap[i, 2] - v_snap[j, 2]))
-            active += 1
             if vn > target:
-                d = (target - vn) * wi / (wi + contact_w[j])
+                d = (target - vn) * wi / (counts[i] * wi + counts[j] * contact_w[j])
                 sx += d * nx
                 sy += d * ny
                 sz += d * nz
-        if active > 0:
-            inv = 1.0 / active
-            out[i, 0] += sx * inv
-            out[i, 1] += sy * inv
-            out[i, 2] += sz * inv
+        out[i, 0] += sx
+        out[i, 1] += sy
+        out[i, 2] += sz

@@ -206,17 +206,6 @@ def gather_goals(p, qp, q_rest, x_rest, centre, rot, quat, rest_centre, nbr_ptr,
         p[i, 2] += dz
 
 
-@parallel_kernel
-def apply_soft_corrections(p, dp, soft):
-    """p += dp for soft particles (the Jacobi-averaged contact corrections)."""
-    n = p.shape[0]
-    for i in prange(n):
-        if soft[i]:
-            p[i, 0] += dp[i, 0]
-            p[i, 1] += dp[i, 1]
-            p[i, 2] += dp[i, 2]
-
-
 NSUM = 16
 
 

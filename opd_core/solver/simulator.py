@@ -71,8 +71,10 @@ RIGID_VELOCITY_SWEEPS = 16
 #: Jacobi passes over a rigid body's contacts per iteration (rigid_contacts.rigid_body_contacts;
 #: the rigid particles follow their bodies between passes).
 RIGID_POSITION_SWEEPS = 4
-#: Gauss–Seidel sweeps over one particle's own contacts (see contacts.pair_contacts).
-CONTACT_SWEEPS = 2
+#: Jacobi passes of the particles' pair contacts per iteration (contacts.pair_contacts): a
+#: particle between several others resolves them all, not their mean (one pass let a soft
+#: bullet at 20 m/s through a wall of pinned particles and Ducks into each other).
+CONTACT_PASSES = 4
 from .settings import SolverSettings, compliance_ratio, damping_per_substep
 from .state import State
 
@@ -159,6 +161,8 @@ class Simulator:
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
             self.cand_count = np.zeros(n, dtype=np.int64)
+            self.contact_count = np.zeros(n, dtype=np.int64)
+            self.pair_dp = z((n, 3))
             self.overflow = np.zeros(n, dtype=np.int64)
             table = 1 << max(4, int(math.ceil(math.log2(2 * n))))
             self.grid_mask = table - 1
@@ -410,14 +414,15 @@ class Simulator:
                                          model.mu_s_s, model.mu_k_s, self.collider_plane,
                                          self.collider_mu)
             if model.uses_pairs:
-                C.pair_contacts(p, x, self.dp, self.cand_j, self.cand_n, self.cand_h,
-                                self.cand_count, model.contact_w_s, model.body_s, model.soft_s,
-                                model.bounce_s,
-                                model.mu_s_s, model.mu_k_s, self.rest_threshold,
-                                model.uses_friction, CONTACT_SWEEPS, self.self_relax,
-                                model.planar_s, self.depth_pairs)
-                if model.uses_soft:
-                    SM.apply_soft_corrections(p, self.dp, model.soft_s)
+                for k in range(CONTACT_PASSES):
+                    C.contact_counts(p, self.cand_j, self.cand_n, self.cand_h, self.cand_count,
+                                     model.soft_s, model.planar_s, 0.0, self.contact_count)
+                    C.pair_contacts(p, x, self.pair_dp, self.cand_j, self.cand_n, self.cand_h,
+                                    self.cand_count, model.contact_w_s, model.body_s, model.soft_s,
+                                    model.bounce_s, model.mu_s_s, model.mu_k_s, self.rest_threshold,
+                                    model.uses_friction, self.self_relax, model.planar_s,
+                                    self.contact_count, k == 0, self.depth_pairs)
+                    C.apply_pair_corrections(p, self.dp, self.pair_dp, model.soft_s)
             if model.uses_rigid:
                 if not contacts:
                     self.dp[:] = 0.0
@@ -439,9 +444,12 @@ class Simulator:
             # the pair push-out of particles gives no speed (before the rigid bodies' pass,
             # which then sees the particles' final velocities)
             self.v_other[:] = v
+            C.contact_counts(x, self.cand_j, self.cand_n, self.cand_h, self.cand_count,
+                             model.soft_s, model.planar_s, 0.01, self.contact_count)
             C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
                               self.cand_h, self.cand_count, model.contact_w_s, model.soft_s,
-                              model.bounce_s, self.rest_speed, model.planar_s, v)
+                              model.bounce_s, self.rest_speed, model.planar_s,
+                              self.contact_count, v)
         if model.uses_rigid_contacts:
             self._rigid_contact_velocities()
         if self.uses_damping:
