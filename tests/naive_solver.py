@@ -262,6 +262,80 @@ class NaiveSolver:
                         b = md.body_s[i]
                         p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                         qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
+        if md.uses_inter_body:
+            self._levels = self.levels(lam, pairs)
+            self.shock_positions(p, qp, centre, quat, pairs)
+
+    def levels(self, lam, pairs):
+        """Stack levels of the rigid bodies (rigid_contacts.rigid_levels)."""
+        md = self.model
+        lev = np.full(md.body_count, -1)
+        for b in range(md.body_count):
+            if not md.body_planar[b]:
+                continue
+            for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
+                if lam[i, 0] > 0:
+                    lev[b] = 0
+                for c, (j, _n, _h) in enumerate(pairs[i] if pairs is not None else []):
+                    if lam[i, 2 + c] > 0 and not md.soft_s[j] and md.contact_w_s[j] == 0:
+                        lev[b] = 0
+        changed = True
+        while changed:
+            changed = False
+            for b in range(md.body_count):
+                if lev[b] < 0:
+                    continue
+                for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
+                    for c, (j, _n, _h) in enumerate(pairs[i] if pairs is not None else []):
+                        bo = md.body_s[j]
+                        if not md.body_planar[bo] or bo == b:
+                            continue
+                        mirror = [m for m, (k, _n2, _h2) in enumerate(pairs[j]) if k == i]
+                        closed = lam[i, 2 + c] > 0 or bool(mirror and lam[j, 2 + mirror[0]] > 0)
+                        if closed and (lev[bo] < 0 or lev[bo] > lev[b] + 1):
+                            lev[bo] = lev[b] + 1
+                            changed = True
+        return lev
+
+    def shock_positions(self, p, qp, centre, quat, pairs):
+        """Bottom up, each body pushed out of the static supports and the bodies below it."""
+        from opd_core.solver.simulator import SHOCK_SWEEPS
+
+        md, lev = self.model, self._levels
+        top = int(lev.max()) if len(lev) else 0
+        if top <= 0:
+            return
+        for level in range(top + 1):
+            for b in range(md.body_count):
+                if lev[b] != level:
+                    continue
+                idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
+                for _sweep in range(SHOCK_SWEEPS):
+                    inv_i = self._inv_inertia(b, quat)
+                    found = []
+                    for i in idx:
+                        for row, nrm, level_, _w, j, _ms, _mk, _e in self._rows(i, pairs, p):
+                            if j >= 0:
+                                bo = md.body_s[j]
+                                if md.soft_s[j]:
+                                    continue
+                                if md.body_planar[bo] and not (0 <= lev[bo] < level):
+                                    continue
+                                if not md.body_planar[bo] and md.contact_w_s[j] != 0:
+                                    continue
+                            r, c = self._lever(b, i, centre, quat, nrm)
+                            pen = level_ - nrm @ c
+                            if pen > 0:
+                                found.append((pen, r, nrm))
+                    if not found:
+                        break
+                    count = len(found)
+                    dls = [(pen / (count * self._w(b, inv_i, r, nrm)), r, nrm) for pen, r, nrm in found]
+                    self._apply(b, centre, quat, sum(dl * nrm for dl, _r, nrm in dls),
+                                sum(np.cross(r, dl * nrm) for dl, r, nrm in dls), inv_i)
+                for i in idx:
+                    p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
+                    qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
     def pair_velocities(self, x, v, v_pre, pairs):
         """Soft particles' pair push-out gives no speed (contacts.pair_velocities)."""
@@ -325,52 +399,83 @@ class NaiveSolver:
         om = {b: pre_w[b] + self._soft_push[b, 3:] / h for b in touched}
         inv_i = {b: self._inv_inertia(b, quat) for b in touched}
         acc = {}
-        for _sweep in range(RIGID_VELOCITY_SWEEPS):
-            for b, bo, i, row, nrm, w_o, j, mu_s, mu_k, e in listed:
-                jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
-                r, c = self._lever(b, i, centre, quat, nrm)
-                start = r + centre[b] - c + x0[i]
-                rel_pre = pre_v[b] + np.cross(pre_w[b], start - t0[b])
+
+        def solve(b, bo, i, row, nrm, w_o, j, mu_s, mu_k, e, frozen=0):
+            fb, fo = (0.0 if frozen == 2 else 1.0), (0.0 if frozen == 1 else 1.0)
+            jn, jt = acc.get((i, row), (0.0, np.zeros(3)))
+            r, c = self._lever(b, i, centre, quat, nrm)
+            start = r + centre[b] - c + x0[i]
+            rel_pre = pre_v[b] + np.cross(pre_w[b], start - t0[b])
+            ro = None
+            if bo >= 0:
+                rel_pre = rel_pre - pre_v[bo] - np.cross(pre_w[bo], start - t0[bo])
+                ro = r + centre[b] - centre[bo]
+            elif j >= 0:
+                rel_pre = rel_pre - v_pre[j]
+            un = nrm @ rel_pre
+            target = -e * un if -un > rest_speed else 0.0
+
+            def rel():
+                out = vel[b] + np.cross(om[b], r)
                 if bo >= 0:
-                    rel_pre = rel_pre - pre_v[bo] - np.cross(pre_w[bo], start - t0[bo])
-                    ro = r + centre[b] - centre[bo]
-                elif j >= 0:
-                    rel_pre = rel_pre - v_pre[j]
-                un = nrm @ rel_pre
-                target = -e * un if -un > rest_speed else 0.0
+                    return out - vel[bo] - np.cross(om[bo], ro)
+                return out - (v[j] if j >= 0 else 0.0)
 
-                def rel():
-                    out = vel[b] + np.cross(om[b], r)
-                    if bo >= 0:
-                        return out - vel[bo] - np.cross(om[bo], ro)
-                    return out - (v[j] if j >= 0 else 0.0)
+            def w(u):
+                out = fb * self._w(b, inv_i[b], r, u) + w_o
+                return out + (fo * self._w(bo, inv_i[bo], ro, u) if bo >= 0 else 0.0)
 
-                def w(u):
-                    out = self._w(b, inv_i[b], r, u) + w_o
-                    return out + (self._w(bo, inv_i[bo], ro, u) if bo >= 0 else 0.0)
-
-                def push(imp):
+            def push(imp):
+                if fb:
                     vel[b] = vel[b] + imp / md.body_mass[b]
                     om[b] = om[b] + inv_i[b] @ np.cross(r, imp)
-                    if bo >= 0:
-                        vel[bo] = vel[bo] - imp / md.body_mass[bo]
-                        om[bo] = om[bo] - inv_i[bo] @ np.cross(ro, imp)
+                if bo >= 0 and fo:
+                    vel[bo] = vel[bo] - imp / md.body_mass[bo]
+                    om[bo] = om[bo] - inv_i[bo] @ np.cross(ro, imp)
 
-                new = max(jn + (target - nrm @ rel()) / w(nrm), 0.0)
-                push((new - jn) * nrm)
-                jn = new
-                if mu_k > 0 or mu_s > 0:
-                    vc = rel()
-                    tan = vc - (vc @ nrm) * nrm
-                    want = jt.copy()
-                    if np.linalg.norm(tan) > 0:
-                        u = tan / np.linalg.norm(tan)
-                        want = want - np.linalg.norm(tan) / w(u) * u
-                    if np.linalg.norm(want) > mu_s * jn:
-                        want = want * (mu_k * jn / np.linalg.norm(want))
-                    push(want - jt)
-                    jt = want
-                acc[(i, row)] = (jn, jt)
+            new = max(jn + (target - nrm @ rel()) / w(nrm), 0.0)
+            push((new - jn) * nrm)
+            jn = new
+            if mu_k > 0 or mu_s > 0:
+                vc = rel()
+                tan = vc - (vc @ nrm) * nrm
+                want = jt.copy()
+                if np.linalg.norm(tan) > 0:
+                    u = tan / np.linalg.norm(tan)
+                    want = want - np.linalg.norm(tan) / w(u) * u
+                if np.linalg.norm(want) > mu_s * jn:
+                    want = want * (mu_k * jn / np.linalg.norm(want))
+                push(want - jt)
+                jt = want
+            acc[(i, row)] = (jn, jt)
+
+        for _sweep in range(RIGID_VELOCITY_SWEEPS):
+            for entry in listed:
+                solve(*entry)
+        # shock propagation: level by level from the ground up, the lower side held
+        from opd_core.solver.simulator import SHOCK_SWEEPS
+
+        lev = self._levels if md.uses_inter_body else None
+        top = int(lev.max()) if lev is not None and len(lev) else 0
+        for level in range(top + 1 if top > 0 else 0):
+            for _sweep in range(SHOCK_SWEEPS):
+                for entry in listed:
+                    b, bo = entry[0], entry[1]
+                    if lev[b] < 0:
+                        continue
+                    if bo < 0:
+                        if lev[b] != level:
+                            continue
+                        frozen = 0
+                    elif lev[bo] < 0:
+                        continue
+                    elif lev[b] == level and lev[bo] < level:
+                        frozen = 1
+                    elif lev[bo] == level and lev[b] < level:
+                        frozen = 2
+                    else:
+                        continue
+                    solve(*entry, frozen=frozen)
         for b in touched:
             sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
             v[sl] = vel[b] + np.cross(om[b], x[sl] - centre[b])

@@ -119,6 +119,14 @@ def test_stiffness_soft_deforms_rigid_stays_rigid(stiffness_runs):
 
 
 # --------------------------------------------------------------------------- friction
+def test_ground_friction_stops_the_loaded_sled_by_coulomb(friction_runs):
+    """Ground friction μ = 1 stops the sled (2 m/s) after about v² / (2 μ g) = 0.20 m, with
+    the rider on it (its contact with the sled now exchanges equal and opposite impulses:
+    before, the rider's landing pressed the sled into the ground and it stopped after 0.10 m)."""
+    m = gallery.measure_friction(friction_runs)[friction_runs[1].label]
+    assert m["sled_distance_m"] == pytest.approx(2.0**2 / (2 * 9.81), rel=0.3), m
+
+
 def test_friction_distances(friction_runs):
     """A sled travels furthest without friction, stops with strong ground friction; with friction
     between the particles only, the rider is carried by the sled instead of sliding over it."""

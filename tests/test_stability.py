@@ -122,6 +122,23 @@ def test_mass_ratio_1000_in_contact_sideways():
     run.check_sane(drop_height=0.0, v0=2.0)
 
 
+def test_mass_ratio_1000_stacked():
+    """A rigid box 1000 times heavier resting on a light one on the ground. Bounds: the sane
+    ones (penetration under half a particle radius, energy never above the start) and the
+    heavy box stays on top of the light one (half a radius clear). Shock propagation through
+    the stack makes the ground hold the heavy box through the light one; before it, the heavy
+    box pushed the light one 10 cm into the ground."""
+    light = box(3, 3, 2, 0.1, origin=(0, 0, 0.05), density=10.0)
+    heavy = box(3, 3, 2, 0.1, origin=(0, 0, 0.26), density=10000.0)
+    run = Run([light, heavy], [Material(stiffness=1.0), Material(stiffness=1.0)], SolverSettings(),
+              Ground(), frames=36)
+    run.check_sane(drop_height=0.06)
+    assert run.guard is None
+    lo_top = run.state.x[: light.particle_count, 2].max()
+    hi_bottom = run.state.x[light.particle_count :, 2].min()
+    assert hi_bottom > lo_top + 0.5 * run.r
+
+
 def test_all_particles_pinned_nothing_moves():
     g = box(3, 3, 3, 0.1, origin=(0, 0, 1.0))
     pins = {0: np.arange(g.particle_count)}
@@ -166,19 +183,21 @@ def test_coincident_particle_centres():
     run.check_sane(drop_height=0.3)
 
 
-def test_deeply_interpenetrating_bodies_do_not_explode():
-    """Two soft balls started half inside each other (centres 0.1 apart, radius 0.2). Bounds:
-    no guard event, speeds below 3 particle sizes per frame, and without gravity and ground the
-    total momentum stays zero to round-off (the pair contacts' mass splitting gives both sides
-    of a contact the same impulse; before, the pair drove itself to 15 m/s). That they also
-    *separate* is still pending (tests/pending_stability.py): their particles settle
-    interlocked."""
+def test_deeply_interpenetrating_bodies_separate_without_exploding():
+    """Two soft balls started half inside each other (centres 0.1 apart, radius 0.2) separate
+    without exploding. Bounds: no guard event, speeds below 3 particle sizes per frame, the
+    centres pushed apart, and without gravity and ground the total momentum stays zero to
+    round-off (the pair contacts' mass splitting gives both sides of a contact the same
+    impulse; before, the pair drove itself to 15 m/s)."""
     a = ball(0.2, 0.1, centre=(0, 0, 0.3))
     b = ball(0.2, 0.1, centre=(0.1, 0, 0.3))
     mats = [Material(stiffness=0.5), Material(stiffness=0.5)]
     run = Run([a, b], mats, SolverSettings(), Ground(), frames=48)
     assert run.guard is None
     assert run.max_speed() < 3 * run.r * 24
+    ca = run.state.x[: a.particle_count].mean(0)
+    cb = run.state.x[a.particle_count :].mean(0)
+    assert np.linalg.norm(ca - cb) > 0.1  # pushed apart
     free = Run([a, b], mats, SolverSettings(gravity=(0.0, 0.0, 0.0)), None, frames=24)
     assert free.guard is None
     momentum = (free.masses[:, None] * free.state.v).sum(0)

@@ -483,7 +483,7 @@ def _approach_velocity(pre_v, pre_w, b, rx, ry, rz):
 @kernel
 def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass, inv_i, i,
                       nx, ny, nz, w_o, j, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0, v_pre,
-                      v, acc, row):
+                      v, acc, row, frozen):
     """One sequential-impulse update of contact (i, row) of body b on the body velocities
     ``vel`` (B, 6) = (V, Ω), relative to the other side: at rest for a plane (j = −1); rigid
     body ``bo`` ≥ 0, which takes the opposite impulse at the same point (so the pair exchanges
@@ -498,13 +498,18 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
     contact that approached at ṽ_n faster than ``rest_speed`` before the solve (both sides'
     motion at the contact's start position), else 0: the impulse only stops an approach (a
     push-out adds no speed). Asking a separating contact to keep its old separation speed
-    pumped a rigid box pressed between two soft ones up by 50 % per substep."""
+    pumped a rigid box pressed between two soft ones up by 50 % per substep.
+
+    ``frozen`` = 1 holds body ``bo`` and 2 holds body b (the shock propagation of
+    :func:`rigid_body_velocities`): the other side alone takes the impulse."""
     cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
     sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
     rz = sz - body_centre[b, 2]
     inv_mass = 1.0 / body_mass[b]
+    fb = 0.0 if frozen == 2 else 1.0  # which sides move
+    fo = 0.0 if frozen == 1 else 1.0
     # the contact point at the substep's start (moved back with particle i)
     qx, qy, qz = sx - cx + x0[i, 0], sy - cy + x0[i, 1], sz - cz + x0[i, 2]
     ax, ay, az = _approach_velocity(pre_v, pre_w, b, qx - t0[b, 0], qy - t0[b, 1], qz - t0[b, 2])
@@ -535,16 +540,17 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
         target = -e * un
     vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
     vn = (vx - ox) * nx + (vy - oy) * ny + (vz - oz) * nz
-    wn = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz) + w_o
+    wn = fb * _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz) + w_o
     if bo >= 0:
-        wn += _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz, nx, ny, nz)
+        wn += fo * _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz, nx, ny, nz)
     jn_old = acc[i, row, 0]
     jn = max(jn_old + (target - vn) / wn, 0.0)
     acc[i, row, 0] = jn
     d = jn - jn_old
     if d != 0.0:
-        _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, d * nx, d * ny, d * nz)
-        if bo >= 0:
+        if fb > 0.0:
+            _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, d * nx, d * ny, d * nz)
+        if bo >= 0 and fo > 0.0:
             _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
                                     -d * nx, -d * ny, -d * nz)
     if not (mu_k > 0.0 or mu_s > 0.0):
@@ -561,10 +567,10 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
     jx, jy, jz = acc[i, row, 1], acc[i, row, 2], acc[i, row, 3]
     if vt > 0.0:
         ux, uy, uz = tx / vt, ty / vt, tz / vt
-        wt = _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o
+        wt = fb * _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o
         if bo >= 0:
-            wt += _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz,
-                                            ux, uy, uz)
+            wt += fo * _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz,
+                                                 ux, uy, uz)
         k = vt / wt
         jx -= k * ux
         jy -= k * uy
@@ -580,8 +586,9 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
     acc[i, row, 2] = jy
     acc[i, row, 3] = jz
     if dx != 0.0 or dy != 0.0 or dz != 0.0:
-        _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, dx, dy, dz)
-        if bo >= 0:
+        if fb > 0.0:
+            _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, dx, dy, dz)
+        if bo >= 0 and fo > 0.0:
             _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
                                     -dx, -dy, -dz)
 
@@ -623,7 +630,7 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                           g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count, body_s,
                           soft, contact_w, x, v, v_pre, x0, body_centre, body_quat, t0, pre_v,
                           pre_w, inv_h, rest_speed, lam, sweeps, near, near_count, soft_push,
-                          active, row_count, acc, vel, touched):
+                          active, row_count, acc, vel, touched, levels, shock_sweeps):
     """Velocity pass of the rigid-body contacts (module docstring), all bodies together.
 
     The closed contacts (λ > 0 in the position passes) of every active rigid body are listed
@@ -635,8 +642,14 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
     they act through their push. Bodies with a contact (``touched``) start from their velocity
     before the solve plus their soft partners' push / h; then ``sweeps`` Gauss–Seidel passes
     of sequential impulses over all listed contacts, body by body in index order, so the result
-    does not depend on the thread count. ``acc`` (N, R, 4) holds the accumulated impulses,
-    ``vel`` (B, 6) the body velocities (V, Ω). Serial: a scene has few rigid bodies and each
+    does not depend on the thread count. Then shock propagation (Guendelman et al. 2003), if
+    ``levels`` (B,) has bodies stacked on others (see :func:`rigid_levels`): level by level
+    from the ground up, ``shock_sweeps`` sweeps over the contacts of the bottom bodies with
+    the ground, colliders and pinned bodies, then over those between a body and the ones below
+    it, those held fixed, so a heavy box on a light one is stopped by the ground below
+    the light one, not by the light one's inertia (Gauss–Seidel needs about the mass ratio in
+    sweeps for that). ``acc`` (N, R, 4) holds the accumulated impulses, ``vel`` (B, 6) the
+    body velocities (V, Ω). Serial: a scene has few rigid bodies and each
     body touches with few particles; :func:`set_body_velocities` then writes the particles."""
     rows = lam.shape[1]
     nb = body_ptr.shape[0] - 1
@@ -703,7 +716,47 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                     w_o = 0.0
                 _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
-                                  pre_v, pre_w, x0, t0, v_pre, v, acc, k)
+                                  pre_v, pre_w, x0, t0, v_pre, v, acc, k, 0)
+    top = 0
+    for b in range(nb):
+        top = max(top, levels[b])
+    if top == 0:
+        return
+    for level in range(top + 1):
+        for _sweep in range(shock_sweeps):
+            for b in range(nb):
+                if levels[b] < 0:
+                    continue
+                base = body_ptr[b] * rows
+                for a in range(base, base + row_count[b]):
+                    i = active[a] // rows
+                    k = active[a] - i * rows
+                    bo = -1
+                    frozen = 0
+                    if k >= PAIR_ROW:
+                        j = cand_j[i, k - PAIR_ROW]
+                        if body_active[body_s[j]]:
+                            bo = body_s[j]
+                    if bo < 0:  # a static partner: the ground, a collider, a pinned body
+                        if levels[b] != level:
+                            continue
+                    elif levels[bo] < 0:
+                        continue
+                    elif levels[b] == level and levels[bo] < level:
+                        frozen = 1
+                    elif levels[bo] == level and levels[b] < level:
+                        frozen = 2
+                    else:
+                        continue
+                    found, nx, ny, nz, lev, w_o, j, ms, mk, e = _row(
+                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
+                        plane, plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
+                        mu_s, mu_k, bounce, shape)
+                    if bo >= 0:
+                        w_o = 0.0
+                    _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape,
+                                      body_mass, inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e,
+                                      rest_speed, pre_v, pre_w, x0, t0, v_pre, v, acc, k, frozen)
 
 
 @parallel_kernel
@@ -716,3 +769,134 @@ def set_body_velocities(x, v, omega, body_s, touched, body_centre, vel):
             set_rigid_velocity(v, omega, x, i, body_centre[b, 0], body_centre[b, 1],
                                body_centre[b, 2], vel[b, 0], vel[b, 1], vel[b, 2], vel[b, 3],
                                vel[b, 4], vel[b, 5])
+
+
+@kernel
+def rigid_levels(body_ptr, body_active, cand_j, cand_count, body_s, soft, contact_w, lam, near,
+                 near_count, levels):
+    """Each active rigid body's level in the stack it rests in (B,): 0 for a body with a
+    contact (λ > 0 in this substep) with the ground, a collider or a pinned body's particle,
+    1 + the lowest level of the rigid bodies it touches otherwise, −1 for a body not resting
+    on anything static (bodies colliding in the air: no shock propagation, so their momentum
+    stays conserved). Returns the highest level."""
+    nb = body_ptr.shape[0] - 1
+    for b in range(nb):
+        levels[b] = -1
+        if not body_active[b]:
+            continue
+        for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
+            i = near[a]
+            for k in range(_row_count(i, cand_count)):
+                if not lam[i, k] > 0.0:
+                    continue
+                if k < PAIR_ROW:
+                    levels[b] = 0
+                else:
+                    j = cand_j[i, k - PAIR_ROW]
+                    if not soft[j] and contact_w[j] == 0.0:
+                        levels[b] = 0
+    top = 0
+    changed = True
+    while changed:
+        changed = False
+        for b in range(nb):
+            if levels[b] < 0:
+                continue
+            for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
+                i = near[a]
+                for k in range(PAIR_ROW, _row_count(i, cand_count)):
+                    j = cand_j[i, k - PAIR_ROW]
+                    bo = body_s[j]
+                    if not body_active[bo] or bo == b:
+                        continue
+                    closed = lam[i, k] > 0.0
+                    if not closed:
+                        m = _mirror_row(cand_j, cand_count, j, i)
+                        closed = m >= 0 and lam[j, m] > 0.0
+                    if closed and (levels[bo] < 0 or levels[bo] > levels[b] + 1):
+                        levels[bo] = levels[b] + 1
+                        top = max(top, levels[bo])
+                        changed = True
+    return top
+
+
+@kernel
+def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, rest_rel, q_rest,
+                          mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
+                          g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count, body_s,
+                          soft, contact_w, p, qp, body_centre, body_quat, near, near_count, levels,
+                          top, sweeps, depth):
+    """Shock propagation of the position passes (Guendelman et al. 2003): level by level from
+    the ground up (:func:`rigid_levels`), each body is pushed out of the ground, colliders,
+    pinned bodies and the bodies below it, those held fixed (mass split over the contacts,
+    ``sweeps`` passes), and its particles follow it (``p``, ``qp``) before the next level
+    reads them. Contacts with bodies at its own level or above, and with soft particles, are
+    left to the regular passes. Without it a heavy box pushed a light one into the ground."""
+    for level in range(top + 1):
+        for b in range(body_ptr.shape[0] - 1):
+            if levels[b] != level:
+                continue
+            inv_mass = 1.0 / body_mass[b]
+            lo = body_ptr[b]
+            for _sweep in range(sweeps):
+                rot = quat_to_mat(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
+                count = 0
+                for pass_ in range(2):  # count the penetrations, then correct them
+                    px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                    for a in range(lo, lo + near_count[b]):
+                        i = near[a]
+                        for k in range(_row_count(i, cand_count)):
+                            if k >= PAIR_ROW:
+                                j = cand_j[i, k - PAIR_ROW]
+                                bo = body_s[j]
+                                if soft[j] or bo == b:
+                                    continue
+                                if body_active[bo] and not (0 <= levels[bo] < level):
+                                    continue
+                                if not body_active[bo] and contact_w[j] != 0.0:
+                                    continue
+                            found, nx, ny, nz, lev, _w, _j, _ms, _mk, _e = _row(
+                                i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
+                                g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
+                                contact_w, p, mu_s, mu_k, bounce, shape)
+                            if not found:
+                                continue
+                            cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                            pen = lev - (nx * cx + ny * cy + nz * cz)
+                            if not pen > 0.0:
+                                continue
+                            if pass_ == 0:
+                                count += 1
+                                continue
+                            depth[i] = max(depth[i], pen)
+                            sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+                            rx = sx - body_centre[b, 0]
+                            ry = sy - body_centre[b, 1]
+                            rz = sz - body_centre[b, 2]
+                            dl = pen / (count * _generalized_inverse_mass(
+                                inv_mass, inv_inertia, b, rot, rx, ry, rz, nx, ny, nz))
+                            px += dl * nx
+                            py += dl * ny
+                            pz += dl * nz
+                            mx += ry * dl * nz - rz * dl * ny
+                            my += rz * dl * nx - rx * dl * nz
+                            mz += rx * dl * ny - ry * dl * nx
+                    if count == 0:
+                        break
+                    if pass_ == 1:
+                        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b,
+                                               rot, px, py, pz, mx, my, mz, 1.0)
+            # its particles where the body went (the next level reads them)
+            qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(qw, qx, qy, qz)
+            for i in range(lo, body_ptr[b + 1]):
+                bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
+                p[i, 0] = body_centre[b, 0] + r00 * bx + r01 * by + r02 * bz
+                p[i, 1] = body_centre[b, 1] + r10 * bx + r11 * by + r12 * bz
+                p[i, 2] = body_centre[b, 2] + r20 * bx + r21 * by + r22 * bz
+                rw, rx_, ry_, rz_ = quat_mul(qw, qx, qy, qz, q_rest[i, 0], q_rest[i, 1],
+                                             q_rest[i, 2], q_rest[i, 3])
+                qp[i, 0] = rw
+                qp[i, 1] = rx_
+                qp[i, 2] = ry_
+                qp[i, 3] = rz_

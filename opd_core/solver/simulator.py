@@ -68,6 +68,9 @@ BODY_ROTATION_ITERATIONS = 8
 #: face keeps 1e-10 m/s (8: 1e-6, enough to creep 20 µm in 2 s), and a face landing flat
 #: shares its impact.
 RIGID_VELOCITY_SWEEPS = 16
+#: Sweeps of the shock propagation through stacks of rigid bodies, per level, in the position
+#: and the velocity passes (rigid_contacts.rigid_shock_positions, rigid_body_velocities).
+SHOCK_SWEEPS = 4
 #: Jacobi passes over a rigid body's contacts per iteration (rigid_contacts.rigid_body_contacts;
 #: the rigid particles follow their bodies between passes).
 RIGID_POSITION_SWEEPS = 4
@@ -214,6 +217,7 @@ class Simulator:
             self.pre_v, self.pre_w = z((nb, 3)), z((nb, 3))
             self.body_vel = z((nb, 6))
             self.row_count = np.zeros(nb, dtype=np.int64)
+            self.levels = np.full(nb, -1, dtype=np.int64)
             self.touched = np.zeros(nb, dtype=np.bool_)
             self.no_planes = z((0, 4))
             self.no_plane_mu = z((0, 2))
@@ -474,13 +478,16 @@ class Simulator:
             return (True, *self.ground_n, g.height, g.static_friction, g.dynamic_friction, g.bounce)
         return (False, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
 
+    def _pair_tables(self):
+        if self.model.uses_pairs:
+            return self.cand_j, self.cand_n, self.cand_h, self.cand_count
+        return self.no_cand_j, self.no_cand_n, self.no_cand_h, self.no_cand_count
+
     def _contact_tables(self):
         model = self.model
         planes = ((self.collider_plane, self.collider_mu) if model.uses_colliders
                   else (self.no_planes, self.no_plane_mu))
-        pairs = ((self.cand_j, self.cand_n, self.cand_h, self.cand_count) if model.uses_pairs
-                 else (self.no_cand_j, self.no_cand_n, self.no_cand_h, self.no_cand_count))
-        return (*self._plane_args(), *planes, *pairs)
+        return (*self._plane_args(), *planes, *self._pair_tables())
 
     def _rigid_contacts(self) -> None:
         """Contacts of the unpinned rigid bodies, at body level (:mod:`.rigid_contacts`)."""
@@ -500,6 +507,25 @@ class Simulator:
             if model.uses_inter_body:
                 SM.rigid_apply(self.p, self.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.planar_s, self.body_centre, self.body_quat)
+        if model.uses_inter_body:
+            # shock propagation through stacks: bottom up, each body out of the ones below it
+            cand_j, cand_n, cand_h, cand_count = self._pair_tables()
+            top = RC.rigid_levels(model.body_ptr_s, model.body_planar, cand_j, cand_count,
+                                  model.body_s, model.soft_s, model.contact_w_s, self.contact_lam,
+                                  self.near, self.near_count, self.levels)
+            if top > 0:
+                use_g, nx, ny, nz, height, g_ms, g_mk, g_e = self._plane_args()
+                planes = ((self.collider_plane, self.collider_mu) if model.uses_colliders
+                          else (self.no_planes, self.no_plane_mu))
+                RC.rigid_shock_positions(self.shape, model.body_ptr_s, model.body_planar,
+                                         model.body_mass, model.body_inv_inertia,
+                                         model.rest_rel_s, model.q_rest_s, model.mu_s_s,
+                                         model.mu_k_s, model.bounce_s, use_g, nx, ny, nz, height,
+                                         g_ms, g_mk, g_e, *planes, cand_j, cand_n, cand_h,
+                                         cand_count, model.body_s, model.soft_s, model.contact_w_s, self.p,
+                                         self.qp, self.body_centre, self.body_quat, self.near,
+                                         self.near_count, self.levels, top, SHOCK_SWEEPS,
+                                         self.depth_rigid)
 
     def _rigid_contact_velocities(self) -> None:
         model = self.model
@@ -511,7 +537,8 @@ class Simulator:
                                  self.body_quat, self.t0, self.pre_v, self.pre_w, 1.0 / self.h,
                                  self.rest_speed, self.contact_lam, RIGID_VELOCITY_SWEEPS,
                                  self.near, self.near_count, self.soft_push, self.active_rows,
-                                 self.row_count, self.impulses, self.body_vel, self.touched)
+                                 self.row_count, self.impulses, self.body_vel, self.touched,
+                                 self.levels, SHOCK_SWEEPS if model.uses_inter_body else 0)
         RC.set_body_velocities(self.x, self.v, self.omega, model.body_s, self.touched,
                                self.body_centre, self.body_vel)
 
