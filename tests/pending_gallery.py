@@ -9,21 +9,8 @@ once it passes.
 from __future__ import annotations
 
 from opd_core import gallery
-from test_gallery import (bounce_runs, damping_runs, ducks_runs, friction_runs,  # noqa: F401
-                          stiffness_runs, timestep_runs)
+from test_gallery import friction_runs, timestep_runs  # noqa: F401
 
-
-def test_soft_body_recovers_its_shape(stiffness_runs):
-    """The soft bunny deforms on landing and then recovers: at the end its shape error is at most
-    half of the landing peak (the peak within 0.5 s of touching the ground)."""
-    run = stiffness_runs[0]
-    k = run.body("soft")
-    err = gallery.shape_error(run, k)
-    touch = gallery.first_contact_frame(run, k, 0.05)
-    assert touch > 0
-    peak = err[touch:touch + int(0.5 * run.fps)].max()
-    assert peak > 0.02
-    assert err[-1] <= 0.5 * peak, (peak, err[-1])
 
 def test_frictionless_rider_keeps_sliding(friction_runs):
     """Without friction nothing but the sled's own bumps acts along the contact: the rider keeps

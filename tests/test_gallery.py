@@ -118,6 +118,31 @@ def test_stiffness_soft_deforms_rigid_stays_rigid(stiffness_runs):
     assert gallery.support_height(run, run.body("rigid"))[-1] > -0.05   # landed, not sunk
 
 
+def test_soft_body_recovers_from_the_landing(stiffness_runs, tmp_path):
+    """The soft bunny (stiffness 0.005) recovers from its landing: at the end its shape is the
+    one it takes when lowered gently onto the ground, within 10 % (what is left is its sag under
+    its own weight, about 10 % of its size at this stiffness: g/(w ω₀² L), see
+    solver.settings; the landing leaves nothing of its own)."""
+    import dataclasses
+
+    run = stiffness_runs[0]
+    k = run.body("soft")
+    dropped = gallery.shape_error(run, k)
+    assert dropped.max() > 0.02  # it deformed
+    body = run.scene.bodies[k]
+    lowered = body.matrix_world.copy()
+    lowered[2, 3] -= gallery.support_height(run, k)[0] - 0.001  # lowest point 1 mm up
+    graph = type(body.graph)(body.graph.x - [0.0, 0.0, body.matrix_world[2, 3] - lowered[2, 3]],
+                             body.graph.q, body.graph.radii, body.graph.m, body.graph.nbr_ptr,
+                             body.graph.nbr_idx, body.graph.body, body.graph.meta)
+    resting = dataclasses.replace(run.scene, bodies=(dataclasses.replace(
+        body, matrix_world=lowered, graph=graph),))
+    rest = gallery.bake_run(resting, tmp_path / "rest", "lowered")
+    sag = gallery.shape_error(rest, 0)[-1]
+    assert sag > 0.02
+    assert abs(dropped[-1] - sag) < 0.1 * sag, (dropped[-1], sag)
+
+
 # --------------------------------------------------------------------------- friction
 def test_ground_friction_stops_the_loaded_sled_by_coulomb(friction_runs):
     """Ground friction μ = 1 stops the sled (2 m/s) after about v² / (2 μ g) = 0.20 m, with
