@@ -388,7 +388,7 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
                         count += 1
                     else:
                         lost += 1
-    # candidate order = ascending j, whatever the hash layout (Gauss–Seidel in pair_contacts)
+    # candidate order = ascending j, whatever the hash layout (sums in a fixed order)
     for a1 in range(1, count):
         k = a1
         while k > 0 and cand_j[i, k - 1] > cand_j[i, k]:

@@ -4,20 +4,27 @@ A rigid body (stiffness 1, no pins) is corrected as a body, not through its part
 particle i whose ellipsoid reaches past a contact constraint n·c_i ≥ level (the ground, its
 collider plane, or a pair contact with a particle of another body, see :func:`_row`) is a
 contact at the ellipsoid's support point s_i = c_i − M_i n / √(nᵀM_i n) (M_i = R D² Rᵀ, see
-:mod:`.contacts`), with lever arm r = s_i − T about the body's mass centre T. One thread per
-body, in the body's fixed particle order, so results do not depend on the thread count:
+:mod:`.contacts`), with lever arm r = s_i − T about the body's mass centre T. Results do not
+depend on the thread count:
 
-- position passes (:func:`rigid_body_contacts`, Jacobi: every correction of a pass from the same
-  pose, their mean applied): the penetration d is removed by Δλ = d / (w + w_j) along n, with
-  the generalized inverse mass w = 1/m + (r × n)ᵀ I⁻¹ (r × n) (eq. 2–4 of the paper, zero
-  compliance) and the other side's w_j, applied as T += Δλ n / m and q += ½ (I⁻¹ (r × Δλ n), 0)
-  ⊗ q; then static friction of resting contacts (§3.5): the tangential motion of the contact
-  point over the substep is undone when the impulse it needs is below μ_s × the contact's λ;
-- velocity pass after the update (§3.6, :func:`rigid_body_velocities`): sequential impulses
-  from the velocity before the solve (a push-out gives no speed): restitution e·ṽ_n for impacts
-  (0 below 2|g|h, so resting contacts stay quiet), and Coulomb friction on the whole-substep
-  normal impulse. Soft partners act through their push instead (see
-  :func:`rigid_body_velocities`).
+- position passes (:func:`rigid_body_contacts`, one thread per body, Jacobi: every correction
+  of a pass from the same pose): the penetration d is removed by Δλ = d / (n·w + w_j) along n,
+  with the generalized inverse mass w = 1/m + (r × n)ᵀ I⁻¹ (r × n) (eq. 2–4 of the paper, zero
+  compliance) split over the body's n contacts (mass splitting, Tonge et al. 2012) and the
+  other side's w_j, their sum applied as T += ΣΔλ n / m and q += ½ (I⁻¹ Σ r × Δλ n, 0) ⊗ q;
+  then static friction of resting contacts (§3.5): the tangential motion of the contact point
+  over the substep is undone when the impulse it needs is below μ_s × the contact's λ. A soft
+  partner is moved by the opposite impulse (:func:`soft_partner_pushes`), with Coulomb's
+  dynamic friction at position level;
+- velocity pass after the update (§3.6, :func:`rigid_body_velocities`, serial Gauss–Seidel
+  over all bodies): sequential impulses from the velocity before the solve (a push-out gives no
+  speed): restitution e·ṽ_n for impacts (0 below 2|g|h, so resting contacts stay quiet), and
+  Coulomb friction on the whole-substep normal impulse; a contact between two rigid bodies
+  gives both equal and opposite impulses. Soft partners act through their push;
+- shock propagation through stacks (Guendelman et al. 2003, :func:`rigid_levels`,
+  :func:`rigid_shock_positions` and the end of :func:`rigid_body_velocities`): level by level
+  from the ground up, each body against the ones below it held fixed, so the ground carries
+  a heavy body resting on a light one.
 
 Why not the particles: a least-squares fit of the body to pushed-out particles pins each contact
 point (it acts like infinite friction even on a frictionless ground, and a tilted box slid
@@ -319,16 +326,12 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                                                           plane_mu, cand_j, cand_count, soft,
                                                           body_s, b, mu_s, mu_k)):
                     continue
-                found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
-                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
-                    mu_s, mu_k, bounce, shape)
-                soft_row = j >= 0 and soft[j]
-                ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
-                    body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b, rot,
-                    i, nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row,
-                    row_impulse, k)
-                if t > 0.0 and (soft_row or t / (w + w_o) < ms * count * lam[i, k]):
+                held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz = _friction_row(
+                    i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
+                    plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
+                    mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
+                    inv_inertia, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse)
+                if held:
                     scratch[i, k] = 1.0
                     split += 1
         if split == 0:
@@ -340,15 +343,11 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
             for k in range(_row_count(i, cand_count)):
                 if scratch[i, k] == 0.0:
                     continue
-                found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
-                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
-                    mu_s, mu_k, bounce, shape)
-                soft_row = j >= 0 and soft[j]
-                ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
-                    body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_inertia, b, rot,
-                    i, nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row,
-                    row_impulse, k)
+                held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz = _friction_row(
+                    i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
+                    plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
+                    mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
+                    inv_inertia, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse)
                 dlt = t / (split * w + w_o)
                 if soft_row and not dlt < ms * lam[i, k]:
                     # a soft partner acts at position level only (see rigid_body_velocities):
@@ -377,10 +376,31 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
 
 
 @kernel
+def _friction_row(i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
+                  plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
+                  mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
+                  inv_i, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse):
+    """Friction of contact row k of particle i in a position pass: (holds, soft partner, μ_s,
+    μ_k, w_j, slip direction u, slip length t, the body's inverse mass along u, lever arm).
+    A row holds if it slipped (t > 0, not an impact) and, against a rigid side or a plane,
+    its undone slip is within μ_s × the normal λ it would have with the body's mass split
+    over the ``count`` normal corrections; against a soft partner it always acts."""
+    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
+        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
+        cand_j, cand_n, cand_h, cand_count, contact_w, p, mu_s, mu_k, bounce, shape)
+    soft_row = j >= 0 and soft[j]
+    ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
+        body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, rot, i, nx, ny, nz,
+        pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row, row_impulse, k)
+    held = t > 0.0 and (soft_row or t / (w + w_o) < ms * count * lam[i, k])
+    return held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz
+
+
+@kernel
 def _has_friction(i, k, use_ground, g_mu_s, g_mu_k, plane, plane_mu, cand_j, cand_count, soft,
                   body_s, b, mu_s, mu_k):
     """Whether contact row k of particle i (of body b) takes friction in the position passes:
-    static friction, and dynamic friction against soft partners (see :func:`_static_friction`)."""
+    static friction, and dynamic friction against soft partners (see :func:`_friction_row`)."""
     if k == GROUND_ROW:
         return use_ground and 0.5 * (mu_s[i] + g_mu_s) > 0.0
     if k == PLANE_ROW:

@@ -13,12 +13,15 @@ One substep of length h:
    each particle's contact plane on the static mesh colliders (:mod:`.colliders`);
 3. ``iterations`` times: soft shape matching (local clusters and the whole-body fit → gathered
    XPBD goals), ground and collider contacts and friction of particles, pair contacts and
-   friction of particles, then the rigid fit of every rigid body and, for unpinned ones, their
-   contacts as bodies (:mod:`.rigid_contacts`: Jacobi passes, the rigid particles moved to
-   their poses between passes);
+   friction of particles (``CONTACT_PASSES`` Jacobi passes with mass splitting), then the rigid
+   fit of every rigid body and, for unpinned ones, their contacts as bodies
+   (:mod:`.rigid_contacts`: Jacobi passes, the rigid particles moved to their poses between
+   passes, soft partners pushed back by the opposite impulse, then shock propagation up
+   stacks);
 4. v = (p − x)/h, ω from the shortest arc, x = p; velocity passes: ground and collider
    restitution of particles, pair push-outs of particles give no speed, the rigid bodies'
-   sequential impulses (restitution, Coulomb friction) in rounds; PBD damping of non-rigid
+   sequential impulses (restitution, Coulomb friction; Gauss–Seidel over all bodies, then
+   shock propagation); PBD damping of non-rigid
    motion about the substep's midpoints;
 5. stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
    :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
