@@ -26,7 +26,10 @@ def test_timestep_matches_reference(timestep_runs):
 
 def test_timestep_landing_flat_does_not_slide(timestep_runs):
     """The seed's "sliding artefact": a box landing flat must not drift sideways. Before the
-    second box reaches it, the lander's centre moves less than 1 % of its width (3 mm)."""
+    second box reaches it, the lander's centre moves less than 1 % of its width (3 mm).
+    (It drifts 1.1 / 6.0 / 11.1 / 11 mm at 1 / 8 / 64 / 256 substeps: not a time-step artefact —
+    the fine bakes drift most — but the particles' bumpy bottom, whose lowest ellipsoids reach
+    7 mm further down than the others and touch first, tipping the box a little on landing.)"""
     m = gallery.measure_timestep(timestep_runs)
     for run in timestep_runs[1:]:
         assert m[run.label]["lander_drift_before_contact_m"] < 0.003, (run.label, m[run.label])
