@@ -218,6 +218,56 @@ def test_no_tunnelling_through_the_ground_at_20_m_per_s():
     assert all(st.max_penetration < 0.02 for st in stats)
 
 
+def test_self_contact_lists_find_what_a_full_scan_finds():
+    """The Verlet lists of self contacts (rebuilt only when a particle strays half their skin
+    from its body's mean motion) give every substep exactly the candidates that rescanning the
+    hash grid gives: a soft ball dropped on the ground and squashed, next to a second one."""
+    import opd_core.solver.contacts as C
+    from opd_core.solver.simulator import SELF_EXCLUSION
+
+    a = moved(G.ball(0.1, 0.03), (0.0, 0.0, 0.15))
+    b = moved(G.ball(0.08, 0.03), (0.05, 0.0, 0.4))
+    s = SolverSettings(substeps=4)
+    model = Model.build([a, b], [Material(stiffness=0.05), Material(stiffness=0.2)], s, ground=Ground())
+    sim = Simulator(model, s)
+    state = State.rest(model)
+    builds, checks, selfs = [0], [0], [0]
+    find = sim._find_pairs
+
+    def checked():
+        was_valid = sim._lists_valid and C.max_deformation(
+            sim.x, sim.list_x, model.body_ptr_s) <= 0.5 * sim.self_skin
+        lost = find()
+        builds[0] += not was_valid
+        got = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
+               for i in range(model.particle_count)]
+        # the same substep by a full rescan of the grid (no lists)
+        bound = float(model.bound_s.max())
+        dev = np.sqrt(C.max_velocity_deviation(sim.v, model.m_s))
+        C.build_grid(sim.x, 1.0 / (2 * bound + 2 * dev * sim.h + sim.contact_margin), sim.grid_mask,
+                     sim.grid_cells, sim.grid_keys, sim.grid_starts, sim.grid_order)
+        C.find_contacts(sim.x, sim.v, sim.shape, model.bound_s, sim.grid_cells, sim.grid_keys,
+                        sim.grid_starts, sim.grid_order, sim.grid_mask, model.body_s,
+                        model.self_collision_s, sim.active, model.nbr_ptr_s, model.nbr_idx_s,
+                        model.x_rest_s, model.inv_m_s, sim.h, sim.contact_margin, 4, SELF_EXCLUSION,
+                        sim.self_ptr, sim.self_j, False, True, sim.cand_j, sim.cand_n, sim.cand_h,
+                        sim.cand_count, sim.overflow)
+        want = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
+                for i in range(model.particle_count)]
+        assert got == want
+        checks[0] += 1
+        selfs[0] += sum(model.body_s[j] == model.body_s[i] for i in range(model.particle_count)
+                        for j, _n in got[i])
+        return lost
+
+    sim._find_pairs = checked
+    for f in range(24):
+        sim.step(state, f)
+    assert checks[0] == 24 * 4
+    assert selfs[0] > 0  # the squashed ball did touch itself
+    assert 1 < builds[0] < checks[0] // 2  # rebuilt when the balls deform, reused in between
+
+
 @pytest.mark.parametrize("soft", [False, True])
 def test_no_tunnelling_between_bodies_at_20_m_per_s(soft):
     wall = G.box(1, 5, 5, 0.04, (0.0, -0.08, -0.08))  # a 4 cm thin wall in the x = 0 plane

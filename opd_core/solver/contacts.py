@@ -312,82 +312,119 @@ def ellipsoid_normal(shape, a, b, dx, dy, dz, iterations):
 
 
 @kernel
+def _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest, self_exclusion):
+    """Whether two particles of one body are near each other at rest or graph neighbours:
+    their clusters keep them apart, no self contact between them."""
+    rx = x_rest[j, 0] - x_rest[i, 0]
+    ry = x_rest[j, 1] - x_rest[i, 1]
+    rz = x_rest[j, 2] - x_rest[i, 2]
+    rb = self_exclusion * (bound[i] + bound[j])
+    if rx * rx + ry * ry + rz * rz < rb * rb:
+        return True
+    return _is_neighbour(i, j, nbr_ptr, nbr_idx)
+
+
+@kernel
+def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations):
+    """Speculative test of the pair (i, j): (accepted, normal from j to i, summed supports H).
+
+    Accepted when the gap along the Minkowski normal is within ``margin`` plus, between
+    bodies, the substep's approach."""
+    a = j
+    b = i
+    if i < j:
+        a = i
+        b = j
+    same = body_s[a] == body_s[b]
+    dx = x[b, 0] - x[a, 0]
+    dy = x[b, 1] - x[a, 1]
+    dz = x[b, 2] - x[a, 2]
+    rvx = v[b, 0] - v[a, 0]
+    rvy = v[b, 1] - v[a, 1]
+    rvz = v[b, 2] - v[a, 2]
+    reach = bound[a] + bound[b] + margin
+    if not same:
+        # speculative over the substep's relative motion between bodies; within a body
+        # neighbours move together (and the cells stay small)
+        reach += h * math.sqrt(rvx * rvx + rvy * rvy + rvz * rvz)
+    # the cheap distance test first: most of the 27 cells' entries are far
+    if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+        return False, 0.0, 0.0, 0.0, 0.0
+    nx, ny, nz = ellipsoid_normal(shape, a, b, dx, dy, dz, normal_iterations)
+    hs = support(shape, a, nx, ny, nz) + support(shape, b, nx, ny, nz)
+    gap = nx * dx + ny * dy + nz * dz - hs
+    approach = 0.0
+    if not same:
+        approach = -(nx * rvx + ny * rvy + nz * rvz) * h
+    if not (gap <= max(approach, 0.0) + margin):
+        return False, 0.0, 0.0, 0.0, 0.0
+    sgn = 1.0 if i == b else -1.0  # normal pointing from j to i
+    return True, sgn * nx, sgn * ny, sgn * nz, hs
+
+
+@kernel
 def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                        nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                       cand_j, cand_n, cand_h, cand_count, overflow):
+                       self_ptr, self_j, use_lists, scan_grid, cand_j, cand_n, cand_h,
+                       cand_count, overflow):
     """Candidates of particle i (the body of :func:`find_contacts`)."""
     cap = cand_j.shape[1]
-    ii = i
     count = 0
     lost = 0
     if not active[i]:
         cand_count[i] = 0
         overflow[i] = 0
         return
-    ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
-    for ox in range(-1, 2):
-        for oy in range(-1, 2):
-            for oz in range(-1, 2):
-                cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
-                key = _hash(cx, cy, cz, mask)
-                for e in range(starts[key], starts[key + 1]):
-                    j = order[e]
-                    if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
-                        continue
-                    if not active[j]:
-                        continue
-                    if inv_m[i] == 0.0 and inv_m[j] == 0.0:
-                        continue
-                    same = body_s[i] == body_s[j]
-                    if same and not (self_s[i] and self_s[j]):
-                        continue
-                    a = j
-                    b = ii
-                    if ii < j:
-                        a = ii
-                        b = j
-                    dx = x[b, 0] - x[a, 0]
-                    dy = x[b, 1] - x[a, 1]
-                    dz = x[b, 2] - x[a, 2]
-                    rvx = v[b, 0] - v[a, 0]
-                    rvy = v[b, 1] - v[a, 1]
-                    rvz = v[b, 2] - v[a, 2]
-                    reach = bound[a] + bound[b] + margin
-                    if not same:
-                        # speculative over the substep's relative motion between bodies;
-                        # within a body neighbours move together (and the cells stay small)
-                        reach += h * math.sqrt(rvx * rvx + rvy * rvy + rvz * rvz)
-                    # the cheap distance test first: most of the 27 cells' entries are far
-                    if not (dx * dx + dy * dy + dz * dz <= reach * reach):
-                        continue
-                    if same:
-                        rx = x_rest[j, 0] - x_rest[i, 0]
-                        ry = x_rest[j, 1] - x_rest[i, 1]
-                        rz = x_rest[j, 2] - x_rest[i, 2]
-                        rb = self_exclusion * (bound[i] + bound[j])
-                        if rx * rx + ry * ry + rz * rz < rb * rb:
-                            continue  # near each other at rest: the clusters handle them
-                        if _is_neighbour(i, j, nbr_ptr, nbr_idx):
+    if scan_grid:
+        ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
+                    key = _hash(cx, cy, cz, mask)
+                    for e in range(starts[key], starts[key + 1]):
+                        j = order[e]
+                        if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
                             continue
-                    nx, ny, nz = ellipsoid_normal(shape, a, b, dx, dy, dz, normal_iterations)
-                    hs = support(shape, a, nx, ny, nz) + support(shape, b, nx, ny, nz)
-                    gap = nx * dx + ny * dy + nz * dz - hs
-                    approach = -(nx * rvx + ny * rvy + nz * rvz) * h
-                    if body_s[a] == body_s[b]:
-                        approach = 0.0
-                    if not (gap <= max(approach, 0.0) + margin):
-                        continue
-                    if count < cap:
-                        # normal pointing from j to i
-                        sgn = 1.0 if ii == b else -1.0
-                        cand_j[i, count] = j
-                        cand_n[i, count, 0] = sgn * nx
-                        cand_n[i, count, 1] = sgn * ny
-                        cand_n[i, count, 2] = sgn * nz
-                        cand_h[i, count] = hs
-                        count += 1
-                    else:
-                        lost += 1
+                        if not active[j]:
+                            continue
+                        if inv_m[i] == 0.0 and inv_m[j] == 0.0:
+                            continue
+                        same = body_s[i] == body_s[j]
+                        if same and (use_lists or not (self_s[i] and self_s[j])):
+                            continue  # (self pairs from the lists)
+                        if same and _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
+                                                   self_exclusion):
+                            continue
+                        ok, nx, ny, nz, hs = _narrow_phase(i, j, x, v, shape, bound, body_s, h,
+                                                           margin, normal_iterations)
+                        if not ok:
+                            continue
+                        if count < cap:
+                            cand_j[i, count] = j
+                            cand_n[i, count, 0] = nx
+                            cand_n[i, count, 1] = ny
+                            cand_n[i, count, 2] = nz
+                            cand_h[i, count] = hs
+                            count += 1
+                        else:
+                            lost += 1
+    if use_lists:
+        for c in range(self_ptr[i], self_ptr[i + 1]):
+            j = self_j[c]
+            ok, nx, ny, nz, hs = _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin,
+                                               normal_iterations)
+            if not ok:
+                continue
+            if count < cap:
+                cand_j[i, count] = j
+                cand_n[i, count, 0] = nx
+                cand_n[i, count, 1] = ny
+                cand_n[i, count, 2] = nz
+                cand_h[i, count] = hs
+                count += 1
+            else:
+                lost += 1
     # candidate order = ascending j, whatever the hash layout (sums in a fixed order)
     for a1 in range(1, count):
         k = a1
@@ -410,14 +447,88 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
 @parallel_kernel
 def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                   nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                  cand_j, cand_n, cand_h, cand_count, overflow):
-    """Speculative contact candidates of every particle (both sides of each pair)."""
+                  self_ptr, self_j, use_lists, scan_grid, cand_j, cand_n, cand_h, cand_count,
+                  overflow):
+    """Speculative contact candidates of every particle (both sides of each pair): from the
+    hash grid (``scan_grid``) and, with ``use_lists``, the self-contact pairs from the lists of
+    :func:`self_pair_lists` instead of the grid's same-body entries."""
     n = x.shape[0]
     for i in prange(n):
         _particle_contacts(np.int64(i), x, v, shape, bound, cells, keys, starts, order, mask, body_s,
                            self_s, active, nbr_ptr, nbr_idx, x_rest, inv_m, h, margin,
-                           normal_iterations, self_exclusion, cand_j, cand_n, cand_h, cand_count,
-                           overflow)
+                           normal_iterations, self_exclusion, self_ptr, self_j, use_lists,
+                           scan_grid, cand_j, cand_n, cand_h, cand_count, overflow)
+
+
+@parallel_kernel
+def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_ptr, nbr_idx,
+                    x_rest, inv_m, margin, skin, self_exclusion, self_ptr, self_j, fill):
+    """Verlet lists of the self contacts: for each self-colliding particle i, the particles j
+    of its body that can become its self contacts while no particle strays more than skin / 2
+    from its body's mean motion since now: not near it at rest nor a graph neighbour, and
+    within bound_i + bound_j + margin + skin. (In a soft body almost every particle near
+    another is excluded, so rescanning the grid every substep found a handful of pairs in
+    hundreds of entries per particle.) Compressed rows: with ``fill`` False only the counts
+    go to ``self_ptr[i + 1]`` (the driver turns them into offsets); with ``fill`` True the
+    pairs go to ``self_j[self_ptr[i]:self_ptr[i + 1]]``."""
+    for i in prange(x.shape[0]):
+        count = 0
+        if self_s[i]:
+            ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    for oz in range(-1, 2):
+                        cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
+                        key = _hash(cx, cy, cz, mask)
+                        for e in range(starts[key], starts[key + 1]):
+                            j = order[e]
+                            if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
+                                continue
+                            if body_s[j] != body_s[i] or not self_s[j]:
+                                continue
+                            if inv_m[i] == 0.0 and inv_m[j] == 0.0:
+                                continue
+                            dx = x[j, 0] - x[i, 0]
+                            dy = x[j, 1] - x[i, 1]
+                            dz = x[j, 2] - x[i, 2]
+                            reach = bound[i] + bound[j] + margin + skin
+                            if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+                                continue
+                            if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
+                                              self_exclusion):
+                                continue
+                            if fill:
+                                self_j[self_ptr[i] + count] = j
+                            count += 1
+        if not fill:
+            self_ptr[i + 1] = count
+
+
+@kernel
+def max_deformation(x, x_ref, body_ptr):
+    """Largest distance a particle moved since ``x_ref`` relative to its body's mean
+    displacement (m): the Verlet lists of :func:`self_pair_lists` hold while it stays below
+    half their skin."""
+    out = 0.0
+    for b in range(body_ptr.shape[0] - 1):
+        lo, hi = body_ptr[b], body_ptr[b + 1]
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        for i in range(lo, hi):
+            mx += x[i, 0] - x_ref[i, 0]
+            my += x[i, 1] - x_ref[i, 1]
+            mz += x[i, 2] - x_ref[i, 2]
+        inv = 1.0 / max(hi - lo, 1)
+        mx *= inv
+        my *= inv
+        mz *= inv
+        for i in range(lo, hi):
+            d = ((x[i, 0] - x_ref[i, 0] - mx) ** 2 + (x[i, 1] - x_ref[i, 1] - my) ** 2
+                 + (x[i, 2] - x_ref[i, 2] - mz) ** 2)
+            if not d <= out * out:  # (True for NaN: the guard reports it, the lists rebuild)
+                out = math.sqrt(d) if d == d else math.inf
+    return out
 
 
 @parallel_kernel

@@ -54,6 +54,9 @@ SELF_RELAX = 0.05
 SELF_RELAX_STEP = 1.0 / 288.0
 #: Same-body pairs closer at rest than this × their bounding radii never self-collide.
 SELF_EXCLUSION = 2.0
+#: Skin of the self-contact Verlet lists in mean particle bounds: they are rebuilt when a
+#: particle strays half of it from its body's mean motion.
+SELF_SKIN = 1.0
 #: Weight (× the body's mass) of a pinned particle in the whole-body fit of a soft body: the
 #: goal pivots about the pins (1e6 like rigid contacts would cost 6 digits of the fit).
 SOFT_PIN_WEIGHT = 1.0e3
@@ -169,6 +172,12 @@ class Simulator:
             self.cand_count = np.zeros(n, dtype=np.int64)
             self.contact_count = np.zeros(n, dtype=np.int64)
             self.pair_dp = z((n, 3))
+            # Verlet lists of the self contacts (see _find_pairs)
+            self.self_skin = SELF_SKIN * float(model.bound_s.mean())
+            self.self_ptr = np.zeros(n + 1, dtype=np.int64)
+            self.self_j = np.zeros(n if model.uses_self_collision else 0, dtype=np.int64)
+            self.list_x = z((n, 3))
+            self._lists_valid = False
             self.overflow = np.zeros(n, dtype=np.int64)
             table = 1 << max(4, int(math.ceil(math.log2(2 * n))))
             self.grid_mask = table - 1
@@ -595,7 +604,10 @@ class Simulator:
 
         Only particles that can touch something are searched: those of self-colliding bodies
         and those inside another body's bounding box. The hash cells grow with the largest
-        velocity *relative to the mean* (bodies falling together need no larger cells).
+        velocity *relative to the mean* (bodies falling together need no larger cells). Self
+        contacts come from Verlet lists (:func:`.contacts.self_pair_lists`), rebuilt when a
+        particle has strayed more than half the skin from its body's mean motion; the grid is
+        then built only for them and for contacts between bodies.
         """
         model, h = self.model, self.h
         x, v = self.x, self.v
@@ -615,13 +627,33 @@ class Simulator:
             self.cand_count[:] = 0
             return 0
         cell = 2.0 * bound + 2.0 * dev * h + self.contact_margin
-        C.build_grid(x, 1.0 / cell, self.grid_mask, self.grid_cells, self.grid_keys,
-                     self.grid_starts, self.grid_order)
+        lists = model.uses_self_collision
+        rebuild = lists and (not self._lists_valid or C.max_deformation(
+            x, self.list_x, model.body_ptr_s) > 0.5 * self.self_skin)
+        if rebuild:
+            cell = max(cell, 2.0 * bound + self.contact_margin + self.self_skin)
+        scan = model.uses_inter_body
+        if scan or rebuild:
+            C.build_grid(x, 1.0 / cell, self.grid_mask, self.grid_cells, self.grid_keys,
+                         self.grid_starts, self.grid_order)
+        if rebuild:
+            args = (x, model.bound_s, self.grid_cells, self.grid_starts, self.grid_order,
+                    self.grid_mask, model.body_s, model.self_collision_s, model.nbr_ptr_s,
+                    model.nbr_idx_s, model.x_rest_s, model.inv_m_s, self.contact_margin,
+                    self.self_skin, SELF_EXCLUSION, self.self_ptr)
+            C.self_pair_lists(*args, self.self_j, False)  # counts, then the pairs
+            np.cumsum(self.self_ptr, out=self.self_ptr)
+            total = int(self.self_ptr[-1])
+            if total > self.self_j.shape[0]:
+                self.self_j = np.zeros(max(total, 2 * self.self_j.shape[0]), dtype=np.int64)
+            C.self_pair_lists(*args, self.self_j, True)
+            self.list_x[:] = x
+            self._lists_valid = True
         C.find_contacts(x, v, self.shape, model.bound_s, self.grid_cells, self.grid_keys,
                         self.grid_starts, self.grid_order, self.grid_mask, model.body_s,
                         model.self_collision_s, active, model.nbr_ptr_s, model.nbr_idx_s,
                         model.x_rest_s, model.inv_m_s, h, self.contact_margin, 4, SELF_EXCLUSION,
-                        self.cand_j,
+                        self.self_ptr, self.self_j, lists, scan, self.cand_j,
                         self.cand_n, self.cand_h, self.cand_count, self.overflow)
         return int(self.overflow.sum())
 
