@@ -220,8 +220,9 @@ def test_no_tunnelling_through_the_ground_at_20_m_per_s():
 
 def test_self_contact_lists_find_what_a_full_scan_finds():
     """The Verlet lists of self contacts (rebuilt only when a particle strays half their skin
-    from its body's mean motion) give every substep exactly the candidates that rescanning the
-    hash grid gives: a soft ball dropped on the ground and squashed, next to a second one."""
+    from its body's rigid motion; while a body deforms fast the grid is scanned directly) give
+    every substep exactly the candidates that rescanning the hash grid gives: a soft ball
+    dropped on the ground and squashed, a second one landing on it."""
     import opd_core.solver.contacts as C
     from opd_core.solver.simulator import SELF_EXCLUSION
 
@@ -231,14 +232,12 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
     model = Model.build([a, b], [Material(stiffness=0.05), Material(stiffness=0.2)], s, ground=Ground())
     sim = Simulator(model, s)
     state = State.rest(model)
-    builds, checks, selfs = [0], [0], [0]
+    reused, checks, selfs = [0], [0], [0]
     find = sim._find_pairs
 
     def checked():
-        was_valid = sim._lists_valid and C.max_deformation(
-            sim.x, sim.list_x, model.body_ptr_s) <= 0.5 * sim.self_skin
         lost = find()
-        builds[0] += not was_valid
+        reused[0] += sim._lists_valid and sim._list_age > 0
         got = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
                for i in range(model.particle_count)]
         # the same substep by a full rescan of the grid (no lists)
@@ -250,8 +249,8 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
                         sim.grid_starts, sim.grid_order, sim.grid_mask, model.body_s,
                         model.self_collision_s, sim.active, model.nbr_ptr_s, model.nbr_idx_s,
                         model.x_rest_s, model.inv_m_s, sim.h, sim.contact_margin, 4, SELF_EXCLUSION,
-                        sim.self_ptr, sim.self_j, False, True, sim.cand_j, sim.cand_n, sim.cand_h,
-                        sim.cand_count, sim.overflow)
+                        sim.self_j, sim.self_count, False, True, sim.cand_j, sim.cand_n, sim.cand_h,
+                        sim.cand_gap, sim.cand_count, sim.overflow)
         want = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
                 for i in range(model.particle_count)]
         assert got == want
@@ -265,7 +264,7 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
         sim.step(state, f)
     assert checks[0] == 24 * 4
     assert selfs[0] > 0  # the squashed ball did touch itself
-    assert 1 < builds[0] < checks[0] // 2  # rebuilt when the balls deform, reused in between
+    assert reused[0] > 0  # lists built in one substep served later ones
 
 
 @pytest.mark.parametrize("soft", [False, True])

@@ -326,7 +326,8 @@ def _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest, self_exclusion):
 
 @kernel
 def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations):
-    """Speculative test of the pair (i, j): (accepted, normal from j to i, summed supports H).
+    """Speculative test of the pair (i, j): (accepted, normal from j to i, summed supports H,
+    gap).
 
     Accepted when the gap along the Minkowski normal is within ``margin`` plus, between
     bodies, the substep's approach."""
@@ -349,7 +350,7 @@ def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations
         reach += h * math.sqrt(rvx * rvx + rvy * rvy + rvz * rvz)
     # the cheap distance test first: most of the 27 cells' entries are far
     if not (dx * dx + dy * dy + dz * dz <= reach * reach):
-        return False, 0.0, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     nx, ny, nz = ellipsoid_normal(shape, a, b, dx, dy, dz, normal_iterations)
     hs = support(shape, a, nx, ny, nz) + support(shape, b, nx, ny, nz)
     gap = nx * dx + ny * dy + nz * dz - hs
@@ -357,18 +358,44 @@ def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations
     if not same:
         approach = -(nx * rvx + ny * rvy + nz * rvz) * h
     if not (gap <= max(approach, 0.0) + margin):
-        return False, 0.0, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     sgn = 1.0 if i == b else -1.0  # normal pointing from j to i
-    return True, sgn * nx, sgn * ny, sgn * nz, hs
+    return True, sgn * nx, sgn * ny, sgn * nz, hs, gap
+
+
+@kernel
+def _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j, cand_n, cand_h, cand_gap):
+    """Adds candidate j of particle i; when the table is full, it replaces the shallowest one
+    (largest gap, then highest index) if it is deeper, so the kept set does not depend on
+    the order the candidates come in. Returns the new (count, dropped)."""
+    cap = cand_j.shape[1]
+    k = count
+    if count < cap:
+        count += 1
+    else:
+        lost += 1
+        k = 0
+        for c in range(1, cap):
+            if cand_gap[i, c] > cand_gap[i, k] or (cand_gap[i, c] == cand_gap[i, k]
+                                                     and cand_j[i, c] > cand_j[i, k]):
+                k = c
+        if not (gap < cand_gap[i, k] or (gap == cand_gap[i, k] and j < cand_j[i, k])):
+            return count, lost
+    cand_j[i, k] = j
+    cand_n[i, k, 0] = nx
+    cand_n[i, k, 1] = ny
+    cand_n[i, k, 2] = nz
+    cand_h[i, k] = hs
+    cand_gap[i, k] = gap
+    return count, lost
 
 
 @kernel
 def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                        nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                       self_ptr, self_j, use_lists, scan_grid, cand_j, cand_n, cand_h,
-                       cand_count, overflow):
+                       self_j, self_count, use_lists, scan_grid, cand_j, cand_n, cand_h,
+                       cand_gap, cand_count, overflow):
     """Candidates of particle i (the body of :func:`find_contacts`)."""
-    cap = cand_j.shape[1]
     count = 0
     lost = 0
     if not active[i]:
@@ -393,38 +420,30 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
                         same = body_s[i] == body_s[j]
                         if same and (use_lists or not (self_s[i] and self_s[j])):
                             continue  # (self pairs from the lists)
-                        if same and _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
-                                                   self_exclusion):
-                            continue
-                        ok, nx, ny, nz, hs = _narrow_phase(i, j, x, v, shape, bound, body_s, h,
-                                                           margin, normal_iterations)
-                        if not ok:
-                            continue
-                        if count < cap:
-                            cand_j[i, count] = j
-                            cand_n[i, count, 0] = nx
-                            cand_n[i, count, 1] = ny
-                            cand_n[i, count, 2] = nz
-                            cand_h[i, count] = hs
-                            count += 1
-                        else:
-                            lost += 1
+                        if same:
+                            # the distance first: most of the 27 cells' entries are far
+                            dx = x[j, 0] - x[i, 0]
+                            dy = x[j, 1] - x[i, 1]
+                            dz = x[j, 2] - x[i, 2]
+                            reach = bound[i] + bound[j] + margin
+                            if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+                                continue
+                            if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
+                                              self_exclusion):
+                                continue
+                        ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s,
+                                                                h, margin, normal_iterations)
+                        if ok:
+                            count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j,
+                                                cand_n, cand_h, cand_gap)
     if use_lists:
-        for c in range(self_ptr[i], self_ptr[i + 1]):
-            j = self_j[c]
-            ok, nx, ny, nz, hs = _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin,
-                                               normal_iterations)
-            if not ok:
-                continue
-            if count < cap:
-                cand_j[i, count] = j
-                cand_n[i, count, 0] = nx
-                cand_n[i, count, 1] = ny
-                cand_n[i, count, 2] = nz
-                cand_h[i, count] = hs
-                count += 1
-            else:
-                lost += 1
+        for c in range(self_count[i]):
+            j = np.int64(self_j[i, c])
+            ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin,
+                                                    normal_iterations)
+            if ok:
+                count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j, cand_n,
+                                    cand_h, cand_gap)
     # candidate order = ascending j, whatever the hash layout (sums in a fixed order)
     for a1 in range(1, count):
         k = a1
@@ -435,6 +454,9 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
             th = cand_h[i, k]
             cand_h[i, k] = cand_h[i, k - 1]
             cand_h[i, k - 1] = th
+            tg = cand_gap[i, k]
+            cand_gap[i, k] = cand_gap[i, k - 1]
+            cand_gap[i, k - 1] = tg
             for d in range(3):
                 tn = cand_n[i, k, d]
                 cand_n[i, k, d] = cand_n[i, k - 1, d]
@@ -447,32 +469,35 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
 @parallel_kernel
 def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                   nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                  self_ptr, self_j, use_lists, scan_grid, cand_j, cand_n, cand_h, cand_count,
-                  overflow):
+                  self_j, self_count, use_lists, scan_grid, cand_j, cand_n, cand_h, cand_gap,
+                  cand_count, overflow):
     """Speculative contact candidates of every particle (both sides of each pair): from the
     hash grid (``scan_grid``) and, with ``use_lists``, the self-contact pairs from the lists of
-    :func:`self_pair_lists` instead of the grid's same-body entries."""
+    :func:`self_pair_lists` instead of the grid's same-body entries. A particle keeps its
+    ``contact_capacity`` deepest candidates (smallest gap, then lowest index: whatever the
+    order they are found in) and counts the others as dropped."""
     n = x.shape[0]
     for i in prange(n):
         _particle_contacts(np.int64(i), x, v, shape, bound, cells, keys, starts, order, mask, body_s,
                            self_s, active, nbr_ptr, nbr_idx, x_rest, inv_m, h, margin,
-                           normal_iterations, self_exclusion, self_ptr, self_j, use_lists,
-                           scan_grid, cand_j, cand_n, cand_h, cand_count, overflow)
+                           normal_iterations, self_exclusion, self_j, self_count, use_lists,
+                           scan_grid, cand_j, cand_n, cand_h, cand_gap, cand_count, overflow)
 
 
 @parallel_kernel
 def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_ptr, nbr_idx,
-                    x_rest, inv_m, margin, skin, self_exclusion, self_ptr, self_j, fill):
+                    x_rest, inv_m, margin, skin, self_exclusion, self_j, self_count, overflow):
     """Verlet lists of the self contacts: for each self-colliding particle i, the particles j
     of its body that can become its self contacts while no particle strays more than skin / 2
-    from its body's mean motion since now: not near it at rest nor a graph neighbour, and
+    from its body's rigid motion since now: not near it at rest nor a graph neighbour, and
     within bound_i + bound_j + margin + skin. (In a soft body almost every particle near
     another is excluded, so rescanning the grid every substep found a handful of pairs in
-    hundreds of entries per particle.) Compressed rows: with ``fill`` False only the counts
-    go to ``self_ptr[i + 1]`` (the driver turns them into offsets); with ``fill`` True the
-    pairs go to ``self_j[self_ptr[i]:self_ptr[i + 1]]``."""
+    hundreds of entries per particle.) ``self_j`` (N, K) holds them, ``self_count`` their
+    number, ``overflow`` the pairs that did not fit (the driver then scans the grid instead)."""
+    cap = self_j.shape[1]
     for i in prange(x.shape[0]):
         count = 0
+        lost = 0
         if self_s[i]:
             ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
             for ox in range(-1, 2):
@@ -497,38 +522,13 @@ def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_pt
                             if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
                                               self_exclusion):
                                 continue
-                            if fill:
-                                self_j[self_ptr[i] + count] = j
-                            count += 1
-        if not fill:
-            self_ptr[i + 1] = count
-
-
-@kernel
-def max_deformation(x, x_ref, body_ptr):
-    """Largest distance a particle moved since ``x_ref`` relative to its body's mean
-    displacement (m): the Verlet lists of :func:`self_pair_lists` hold while it stays below
-    half their skin."""
-    out = 0.0
-    for b in range(body_ptr.shape[0] - 1):
-        lo, hi = body_ptr[b], body_ptr[b + 1]
-        mx = 0.0
-        my = 0.0
-        mz = 0.0
-        for i in range(lo, hi):
-            mx += x[i, 0] - x_ref[i, 0]
-            my += x[i, 1] - x_ref[i, 1]
-            mz += x[i, 2] - x_ref[i, 2]
-        inv = 1.0 / max(hi - lo, 1)
-        mx *= inv
-        my *= inv
-        mz *= inv
-        for i in range(lo, hi):
-            d = ((x[i, 0] - x_ref[i, 0] - mx) ** 2 + (x[i, 1] - x_ref[i, 1] - my) ** 2
-                 + (x[i, 2] - x_ref[i, 2] - mz) ** 2)
-            if not d <= out * out:  # (True for NaN: the guard reports it, the lists rebuild)
-                out = math.sqrt(d) if d == d else math.inf
-    return out
+                            if count < cap:
+                                self_j[i, count] = j
+                                count += 1
+                            else:
+                                lost += 1
+        self_count[i] = count
+        overflow[i] = lost
 
 
 @parallel_kernel

@@ -55,8 +55,14 @@ SELF_RELAX_STEP = 1.0 / 288.0
 #: Same-body pairs closer at rest than this × their bounding radii never self-collide.
 SELF_EXCLUSION = 2.0
 #: Skin of the self-contact Verlet lists in mean particle bounds: they are rebuilt when a
-#: particle strays half of it from its body's mean motion.
+#: particle strays half of it from its body's rigid motion.
 SELF_SKIN = 1.0
+#: Room in a particle's self-contact list (more: the grid is scanned instead).
+SELF_LIST_CAPACITY = 32
+#: Lists that lasted fewer substeps than this make the next ones wait SELF_LIST_HOLD substeps
+#: (doubling while it repeats) with direct grid scans.
+SELF_LIST_MIN_AGE = 3
+SELF_LIST_HOLD = 4
 #: Weight (× the body's mass) of a pinned particle in the whole-body fit of a soft body: the
 #: goal pivots about the pins (1e6 like rigid contacts would cost 6 digits of the fit).
 SOFT_PIN_WEIGHT = 1.0e3
@@ -169,15 +175,21 @@ class Simulator:
             self.cand_j = np.zeros((n, cap), dtype=np.int64)
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
+            self.cand_gap = z((n, cap))
             self.cand_count = np.zeros(n, dtype=np.int64)
             self.contact_count = np.zeros(n, dtype=np.int64)
             self.pair_dp = z((n, 3))
             # Verlet lists of the self contacts (see _find_pairs)
             self.self_skin = SELF_SKIN * float(model.bound_s.mean())
-            self.self_ptr = np.zeros(n + 1, dtype=np.int64)
-            self.self_j = np.zeros(n if model.uses_self_collision else 0, dtype=np.int64)
+            rows = n if model.uses_self_collision else 0
+            self.self_j = np.zeros((rows, SELF_LIST_CAPACITY), dtype=np.int32)
+            self.self_count = np.zeros(n, dtype=np.int64)
+            self.self_overflow = np.zeros(n, dtype=np.int64)
             self.list_x = z((n, 3))
             self._lists_valid = False
+            self._list_age = 0
+            self._list_wait = 0
+            self._list_hold = SELF_LIST_HOLD
             self.overflow = np.zeros(n, dtype=np.int64)
             table = 1 << max(4, int(math.ceil(math.log2(2 * n))))
             self.grid_mask = table - 1
@@ -605,9 +617,10 @@ class Simulator:
         Only particles that can touch something are searched: those of self-colliding bodies
         and those inside another body's bounding box. The hash cells grow with the largest
         velocity *relative to the mean* (bodies falling together need no larger cells). Self
-        contacts come from Verlet lists (:func:`.contacts.self_pair_lists`), rebuilt when a
-        particle has strayed more than half the skin from its body's mean motion; the grid is
-        then built only for them and for contacts between bodies.
+        contacts come from Verlet lists (:func:`.contacts.self_pair_lists`, see
+        :meth:`_use_lists`), rebuilt when a particle has strayed more than half the skin from
+        its body's rigid motion; the grid is then built only for rebuilds and for contacts
+        between bodies. Both ways give the same candidates.
         """
         model, h = self.model, self.h
         x, v = self.x, self.v
@@ -627,35 +640,77 @@ class Simulator:
             self.cand_count[:] = 0
             return 0
         cell = 2.0 * bound + 2.0 * dev * h + self.contact_margin
-        lists = model.uses_self_collision
-        rebuild = lists and (not self._lists_valid or C.max_deformation(
-            x, self.list_x, model.body_ptr_s) > 0.5 * self.self_skin)
+        lists = model.uses_self_collision and self._use_lists()
+        rebuild = lists and not self._lists_valid
         if rebuild:
             cell = max(cell, 2.0 * bound + self.contact_margin + self.self_skin)
-        scan = model.uses_inter_body
+        scan = model.uses_inter_body or not lists
         if scan or rebuild:
             C.build_grid(x, 1.0 / cell, self.grid_mask, self.grid_cells, self.grid_keys,
                          self.grid_starts, self.grid_order)
         if rebuild:
-            args = (x, model.bound_s, self.grid_cells, self.grid_starts, self.grid_order,
-                    self.grid_mask, model.body_s, model.self_collision_s, model.nbr_ptr_s,
-                    model.nbr_idx_s, model.x_rest_s, model.inv_m_s, self.contact_margin,
-                    self.self_skin, SELF_EXCLUSION, self.self_ptr)
-            C.self_pair_lists(*args, self.self_j, False)  # counts, then the pairs
-            np.cumsum(self.self_ptr, out=self.self_ptr)
-            total = int(self.self_ptr[-1])
-            if total > self.self_j.shape[0]:
-                self.self_j = np.zeros(max(total, 2 * self.self_j.shape[0]), dtype=np.int64)
-            C.self_pair_lists(*args, self.self_j, True)
-            self.list_x[:] = x
-            self._lists_valid = True
+            C.self_pair_lists(x, model.bound_s, self.grid_cells, self.grid_starts, self.grid_order,
+                              self.grid_mask, model.body_s, model.self_collision_s,
+                              model.nbr_ptr_s, model.nbr_idx_s, model.x_rest_s, model.inv_m_s,
+                              self.contact_margin, self.self_skin, SELF_EXCLUSION, self.self_j,
+                              self.self_count, self.self_overflow)
+            if self.self_overflow.any():  # too crowded for the lists: scan the grid
+                lists, scan = False, True
+                self._list_wait = self._list_hold
+                self._list_hold = min(2 * self._list_hold, 64 * SELF_LIST_HOLD)
+            else:
+                self.list_x[:] = x
+                self._lists_valid = True
+                self._list_age = 0
         C.find_contacts(x, v, self.shape, model.bound_s, self.grid_cells, self.grid_keys,
                         self.grid_starts, self.grid_order, self.grid_mask, model.body_s,
                         model.self_collision_s, active, model.nbr_ptr_s, model.nbr_idx_s,
                         model.x_rest_s, model.inv_m_s, h, self.contact_margin, 4, SELF_EXCLUSION,
-                        self.self_ptr, self.self_j, lists, scan, self.cand_j,
-                        self.cand_n, self.cand_h, self.cand_count, self.overflow)
+                        self.self_j, self.self_count, lists, scan, self.cand_j,
+                        self.cand_n, self.cand_h, self.cand_gap, self.cand_count, self.overflow)
         return int(self.overflow.sum())
+
+    def _use_lists(self) -> bool:
+        """Whether this substep takes its self contacts from the Verlet lists: while they hold
+        (no particle has strayed half the skin from its body's rigid motion), or by rebuilding
+        them — unless the last ones lasted only a few substeps (a body deforming fast), then the
+        grid is scanned directly for a while (a rebuild costs more than a scan), twice as long
+        each time it happens again."""
+        if self._lists_valid:
+            if self._deformation() <= 0.5 * self.self_skin:
+                self._list_age += 1
+                return True
+            self._lists_valid = False
+            if self._list_age < SELF_LIST_MIN_AGE:
+                self._list_wait = self._list_hold
+                self._list_hold = min(2 * self._list_hold, 64 * SELF_LIST_HOLD)
+            else:
+                self._list_hold = SELF_LIST_HOLD
+        if self._list_wait > 0:
+            self._list_wait -= 1
+            return False
+        return True
+
+    def _deformation(self) -> float:
+        """Largest distance of a particle from where its body's best rigid motion since the
+        lists were built would have taken it (m). Rigid motions keep all distances, so while
+        this stays below half the skin no pair can have come closer by more than the skin."""
+        model = self.model
+        first = model.body_ptr_s[:-1]
+        count = np.diff(model.body_ptr_s)[:, None]
+        x, x0 = self.x, self.list_x
+        c = np.add.reduceat(x, first, axis=0) / count
+        c0 = np.add.reduceat(x0, first, axis=0) / count
+        body = model.body_s
+        d, d0 = x - c[body], x0 - c0[body]
+        cov = np.add.reduceat(d0[:, :, None] * d[:, None, :], first, axis=0)  # Σ d0 dᵀ
+        u, _s, vt = np.linalg.svd(cov)
+        flip = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", u, vt)))
+        u[:, :, 2] *= flip[:, None]
+        rot = np.einsum("bij,bjk->bki", u, vt)  # R = V Uᵀ: d ≈ R d0
+        dev = d - np.einsum("nij,nj->ni", rot[body], d0)
+        worst = float(np.sqrt(np.max(np.einsum("ni,ni->n", dev, dev))))
+        return worst if math.isfinite(worst) else math.inf
 
     def _raise_unstable(self, s_idx: int, frame: int, sub: int) -> None:
         k, body, local = self.model.describe_particle(s_idx)
