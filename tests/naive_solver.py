@@ -196,6 +196,14 @@ class NaiveSolver:
                             if old > 0:
                                 pen -= (1.0 - self.self_relax) * old
                         if pen > 0:
+                            if j >= 0 and not md.soft_s[j] and md.body_planar[md.body_s[j]]:
+                                # the partner body's generalized inverse mass at the contact
+                                # point, with its rotation at the substep's start
+                                bo = md.body_s[j]
+                                rot_o = quat_to_matrix_np(q0[bo])
+                                ro = (r + centre[b]) - (p[j] - rot_o @ md.rest_rel_s[j])
+                                k = np.cross(ro, nrm)
+                                w_o = 1.0 / md.body_mass[bo] + k @ (rot_o @ md.body_inv_inertia[bo] @ rot_o.T) @ k
                             found.append((i, row, pen, r, nrm, w_o))
                 if not found:
                     continue
@@ -359,7 +367,8 @@ class NaiveSolver:
                                              else -0.5 * (md.bounce_s[i] + md.bounce_s[j]) * un)
                 vn = nrm @ (snap[i] - snap[j])
                 if vn > target:
-                    total += (target - vn) * wi / (counts[i] * wi + counts[j] * md.contact_w_s[j]) * nrm
+                    kj = 1 if md.planar_s[j] else max(counts[j], 1)
+                    total += (target - vn) * wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j]) * nrm
             v[i] = snap[i] + total
 
     def rigid_contact_velocities(self, x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w, lam, pairs):
@@ -391,10 +400,9 @@ class NaiveSolver:
                             touched.add(bo)
                         if j < i:
                             continue  # j's side lists it
-                        w_o = 0.0
                     if closed:
-                        touched.add(b)
-                        listed.append((b, bo, i, row, nrm, w_o, j, mu_s, mu_k, e))
+                        touched.add(b)  # (w_o = 0: a pinned partner does not move)
+                        listed.append((b, bo, i, row, nrm, 0.0, j, mu_s, mu_k, e))
         vel = {b: pre_v[b] + self._soft_push[b, :3] / h for b in touched}
         om = {b: pre_w[b] + self._soft_push[b, 3:] / h for b in touched}
         inv_i = {b: self._inv_inertia(b, quat) for b in touched}
@@ -671,7 +679,8 @@ class NaiveSolver:
                             if cval >= 0:
                                 continue
                             pen = -cval
-                            weight = wi / (counts[i] * wi + counts[j] * md.contact_w_s[j])
+                            kj = 1 if md.planar_s[j] else max(counts[j], 1)
+                            weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
                             old = hs - nrm @ (x[i] - x[j])  # overlap at the substep's start
                             push = max(pen - (1.0 - self.self_relax) * old, 0.0) if old > 0 else pen
                             u = (p[i] - x[i]) - (p[j] - x[j])
@@ -690,7 +699,7 @@ class NaiveSolver:
                     for i in range(n):
                         if md.soft_s[i]:
                             p[i] += add[i]
-                        else:
+                        elif pass_ == 0:  # a pinned body's particles do not move until its fit
                             dp[i] += add[i]
             if md.uses_rigid:
                 self.rigid_fit(p, qp, dp, centre, quat, contacts)

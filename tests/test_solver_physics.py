@@ -267,6 +267,28 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
     assert reused[0] > 0  # lists built in one substep served later ones
 
 
+def test_full_contact_tables_stay_symmetric():
+    """With a tiny contact capacity the tables overflow; a pair is then kept only if both
+    sides list it (the rigid passes act on a soft partner through the partner's own table, so
+    a one-sided pair would be pushed from one side only or by nobody), the rest counts as
+    dropped and the guard says to raise the capacity."""
+    soft = moved(G.ball(0.1, 0.02), (0.0, 0.0, 0.1))
+    rigid = moved(G.box(3, 3, 2, 0.06), (-0.06, -0.06, 0.24))
+    s = SolverSettings(substeps=4, contact_capacity=1)
+    model = Model.build([soft, rigid], [Material(stiffness=0.3), RIGID], s, ground=Ground())
+    sim = Simulator(model, s)
+    state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    messages = []
+    for f in range(12):
+        stats = sim.step(state, f)
+        messages += stats.guard_events
+        for i in range(model.particle_count):
+            for j in sim.cand_j[i, :sim.cand_count[i]]:
+                assert i in sim.cand_j[j, :sim.cand_count[j]], (f, i, j)
+    assert messages and all("raise contact_capacity" in m for m in messages)
+    assert np.all(np.isfinite(state.x))
+
+
 @pytest.mark.parametrize("soft", [False, True])
 def test_no_tunnelling_between_bodies_at_20_m_per_s(soft):
     wall = G.box(1, 5, 5, 0.04, (0.0, -0.08, -0.08))  # a 4 cm thin wall in the x = 0 plane

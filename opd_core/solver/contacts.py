@@ -311,6 +311,43 @@ def ellipsoid_normal(shape, a, b, dx, dy, dz, iterations):
     return nx, ny, nz
 
 
+@parallel_kernel
+def mirrored_candidates(cand_j, cand_count, keep):
+    """keep[i, c]: whether particle i's candidate c (particle j) also lists i. The narrow phase
+    is symmetric, so every pair is in both tables unless one of them was full and dropped it;
+    the contacts between bodies then need both sides (the rigid passes act on a soft partner
+    through its own table), so :func:`drop_unmirrored` removes the one-sided ones."""
+    for i in prange(cand_j.shape[0]):
+        for c in range(cand_count[i]):
+            j = cand_j[i, c]
+            found = False
+            for d in range(cand_count[j]):
+                if cand_j[j, d] == i:
+                    found = True
+                    break
+            keep[i, c] = found
+
+
+@parallel_kernel
+def drop_unmirrored(cand_j, cand_n, cand_h, cand_gap, cand_count, keep, overflow):
+    """Compacts each particle's table to the candidates :func:`mirrored_candidates` kept (in
+    order); the dropped ones count in ``overflow``."""
+    for i in prange(cand_j.shape[0]):
+        k = 0
+        for c in range(cand_count[i]):
+            if not keep[i, c]:
+                overflow[i] += 1
+                continue
+            if k != c:
+                cand_j[i, k] = cand_j[i, c]
+                cand_h[i, k] = cand_h[i, c]
+                cand_gap[i, k] = cand_gap[i, c]
+                for d in range(3):
+                    cand_n[i, k, d] = cand_n[i, c, d]
+            k += 1
+        cand_count[i] = k
+
+
 @kernel
 def _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest, self_exclusion):
     """Whether two particles of one body are near each other at rest or graph neighbours:
@@ -531,11 +568,20 @@ def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_pt
         overflow[i] = lost
 
 
+@kernel
+def _partner_count(j, counts, skip):
+    """The contact count that splits partner j's mass in a pair contact: its own, or 1 for a
+    particle of an unpinned rigid body (whose pass splits the body's mass over its contacts)."""
+    if skip[j]:
+        return 1
+    return max(counts[j], 1)
+
+
 @parallel_kernel
 def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance, out):
     """Number of closed pair contacts of each particle: gap n·(p_i − p_j) − H below
     ``tolerance`` × H, leaving out a soft particle's contacts with ``skip``ped ones (see
-    :func:`pair_contacts`). The condition is the same from both sides of a pair."""
+    :func:`pair_contacts`); 0 for ``skip``ped particles (their body's pass counts them)."""
     for i in prange(p.shape[0]):
         k = 0
         if not skip[i]:
@@ -581,7 +627,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
     ``skip``ped particles (those of unpinned rigid bodies) are left to
     :mod:`.rigid_contacts`, and so are a soft particle's contacts with them (the body's pass
     moves both sides by equal and opposite impulses); other partners of theirs (a pinned
-    body's particles) still take their own share here.
+    body's particles) still take their own share here, with the body counted as one contact.
     """
     n = p.shape[0]
     for i in prange(n):
@@ -608,7 +654,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             pen = -C
             if first:
                 depth[i] = max(depth[i], pen)
-            weight = wi / (counts[i] * wi + counts[j] * contact_w[j])
+            weight = wi / (max(counts[i], 1) * wi + _partner_count(j, counts, skip) * contact_w[j])
             # resolve the substep's approach fully and an overlap already there at x only by
             # the fraction self_relax: the residual (1 − relax)·old is the substep's target
             old = cand_h[i, c] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
@@ -643,14 +689,15 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
 
 
 @parallel_kernel
-def apply_pair_corrections(p, dp, out, soft):
-    """A pass of :func:`pair_contacts`: soft particles move by it, the others (a pinned
-    body's) add it to their contact corrections ``dp`` for the body fit."""
+def apply_pair_corrections(p, dp, out, soft, first):
+    """A pass of :func:`pair_contacts`: soft particles move by it; the others (a pinned
+    body's, which do not move until the body fit) add the ``first`` pass's to their contact
+    corrections ``dp`` (the later passes see the same penetration again)."""
     for i in prange(p.shape[0]):
         for k in range(3):
             if soft[i]:
                 p[i, k] += out[i, k]
-            else:
+            elif first:
                 dp[i, k] += out[i, k]
 
 
@@ -699,7 +746,8 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
             vn = (nx * (v_snap[i, 0] - v_snap[j, 0]) + ny * (v_snap[i, 1] - v_snap[j, 1])
                   + nz * (v_snap[i, 2] - v_snap[j, 2]))
             if vn > target:
-                d = (target - vn) * wi / (counts[i] * wi + counts[j] * contact_w[j])
+                d = (target - vn) * wi / (max(counts[i], 1) * wi
+                                          + _partner_count(j, counts, skip) * contact_w[j])
                 sx += d * nx
                 sy += d * ny
                 sz += d * nz

@@ -157,6 +157,21 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
 
 
 @kernel
+def _partner_inverse_mass(j, bo, q0, p, rest_rel, body_mass, inv_i, sx, sy, sz, nx, ny, nz):
+    """Generalized inverse mass along n of rigid body ``bo`` at the contact point s, its
+    particle j at p_j (its pose of this pass is being written by its own thread, so its
+    rotation is taken at the substep's start, ``q0``): with it the two sides' shares of a
+    contact add up to at most one (the partner's plain 1/m let both overshoot)."""
+    rot = quat_to_mat(q0[bo, 0], q0[bo, 1], q0[bo, 2], q0[bo, 3])
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    bx, by, bz = rest_rel[j, 0], rest_rel[j, 1], rest_rel[j, 2]
+    rx = sx - (p[j, 0] - (r00 * bx + r01 * by + r02 * bz))
+    ry = sy - (p[j, 1] - (r10 * bx + r11 * by + r12 * bz))
+    rz = sz - (p[j, 2] - (r20 * bx + r21 * by + r22 * bz))
+    return _generalized_inverse_mass(1.0 / body_mass[bo], inv_i, bo, rot, rx, ry, rz, nx, ny, nz)
+
+
+@kernel
 def _row_count(i, cand_count):
     if cand_count.shape[0] == 0:
         return PAIR_ROW
@@ -290,6 +305,9 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                 rx = sx - body_centre[b, 0]
                 ry = sy - body_centre[b, 1]
                 rz = sz - body_centre[b, 2]
+                if j >= 0 and not soft[j] and body_active[body_s[j]]:
+                    w_o = _partner_inverse_mass(j, body_s[j], q0, p, rest_rel, body_mass,
+                                                inv_inertia, sx, sy, sz, nx, ny, nz)
                 dl = pen / (count * _generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry,
                                                               rz, nx, ny, nz) + w_o)
                 scratch[i, k] = dl
@@ -726,14 +744,14 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
             for a in range(base, base + row_count[b]):
                 i = active[a] // rows
                 k = active[a] - i * rows
-                found, nx, ny, nz, level, w_o, j, ms, mk, e = _row(
+                found, nx, ny, nz, _lev, w_o, j, ms, mk, e = _row(
                     i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
                     plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
                     mu_s, mu_k, bounce, shape)
                 bo = -1
+                w_o = 0.0  # a rigid partner's share is applied to it; a pinned one does not move
                 if j >= 0 and body_active[body_s[j]]:
                     bo = body_s[j]
-                    w_o = 0.0
                 _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass,
                                   inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
                                   pre_v, pre_w, x0, t0, v_pre, v, acc, k, 0)
@@ -742,7 +760,7 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
         top = max(top, levels[b])
     if top == 0:
         return
-    for level in range(top + 1):
+    for stage in range(top + 1):
         for _sweep in range(shock_sweeps):
             for b in range(nb):
                 if levels[b] < 0:
@@ -758,13 +776,13 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                         if body_active[body_s[j]]:
                             bo = body_s[j]
                     if bo < 0:  # a static partner: the ground, a collider, a pinned body
-                        if levels[b] != level:
+                        if levels[b] != stage:
                             continue
                     elif levels[bo] < 0:
                         continue
-                    elif levels[b] == level and levels[bo] < level:
+                    elif levels[b] == stage and levels[bo] < stage:
                         frozen = 1
-                    elif levels[bo] == level and levels[b] < level:
+                    elif levels[bo] == stage and levels[b] < stage:
                         frozen = 2
                     else:
                         continue
@@ -772,10 +790,8 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                         i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
                         plane, plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
                         mu_s, mu_k, bounce, shape)
-                    if bo >= 0:
-                        w_o = 0.0
                     _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape,
-                                      body_mass, inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e,
+                                      body_mass, inv_inertia, i, nx, ny, nz, 0.0, j, ms, mk, e,
                                       rest_speed, pre_v, pre_w, x0, t0, v_pre, v, acc, k, frozen)
 
 
@@ -835,8 +851,9 @@ def rigid_levels(body_ptr, body_active, cand_j, cand_count, body_s, soft, contac
                         closed = m >= 0 and lam[j, m] > 0.0
                     if closed and (levels[bo] < 0 or levels[bo] > levels[b] + 1):
                         levels[bo] = levels[b] + 1
-                        top = max(top, levels[bo])
                         changed = True
+    for b in range(nb):
+        top = max(top, levels[b])
     return top
 
 
@@ -906,6 +923,8 @@ def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, 
                     if pass_ == 1:
                         _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b,
                                                rot, px, py, pz, mx, my, mz, 1.0)
+                if count == 0:
+                    break  # out of everything: the next sweeps would find nothing either
             # its particles where the body went (the next level reads them)
             qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(qw, qx, qy, qz)

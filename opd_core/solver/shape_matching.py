@@ -211,7 +211,7 @@ NSUM = 16
 
 @parallel_kernel
 def rigid_chunk_sums(p, dp, m, pinned, rest_rel, chunk_start, chunk_end, chunk_body,
-                     body_rigid, body_mass, heavy, body_centre, out, use_dp=True):
+                     body_rigid, body_mass, heavy, body_centre, out, use_dp):
     """Per chunk of a rigid body: Σw, Σw P, Σw B, Σw P Bᵀ with P = p + dp − T, B = r̄ (16).
 
     Weights are the masses, except that pinned particles and particles with a contact correction

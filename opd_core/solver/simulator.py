@@ -176,6 +176,7 @@ class Simulator:
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
             self.cand_gap = z((n, cap))
+            self.cand_keep = np.zeros((n, cap), dtype=np.bool_)
             self.cand_count = np.zeros(n, dtype=np.int64)
             self.contact_count = np.zeros(n, dtype=np.int64)
             self.pair_dp = z((n, 3))
@@ -334,7 +335,7 @@ class Simulator:
         model = self.model
         SM.rigid_chunk_sums(p, self.dp, model.m_s, model.pinned_s, model.rest_rel_s,
                             model.chunk_start, model.chunk_end, model.chunk_body, model.body_rigid,
-                            model.body_mass, HEAVY, self.body_centre, self.chunk_sums)
+                            model.body_mass, HEAVY, self.body_centre, self.chunk_sums, True)
         SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, model.body_rigid,
                               model.body_ellipsoids, self.body_centre, self.body_quat,
                               self.settings.rotation_iterations, False)
@@ -450,7 +451,7 @@ class Simulator:
                                     model.bounce_s, model.mu_s_s, model.mu_k_s, self.rest_threshold,
                                     model.uses_friction, self.self_relax, model.planar_s,
                                     self.contact_count, k == 0, self.depth_pairs)
-                    C.apply_pair_corrections(p, self.dp, self.pair_dp, model.soft_s)
+                    C.apply_pair_corrections(p, self.dp, self.pair_dp, model.soft_s, k == 0)
             if model.uses_rigid:
                 if not contacts:
                     self.dp[:] = 0.0
@@ -668,7 +669,13 @@ class Simulator:
                         model.x_rest_s, model.inv_m_s, h, self.contact_margin, 4, SELF_EXCLUSION,
                         self.self_j, self.self_count, lists, scan, self.cand_j,
                         self.cand_n, self.cand_h, self.cand_gap, self.cand_count, self.overflow)
-        return int(self.overflow.sum())
+        lost = int(self.overflow.sum())
+        if lost:  # a full table dropped pairs: keep only the ones both sides list
+            C.mirrored_candidates(self.cand_j, self.cand_count, self.cand_keep)
+            C.drop_unmirrored(self.cand_j, self.cand_n, self.cand_h, self.cand_gap,
+                              self.cand_count, self.cand_keep, self.overflow)
+            lost = int(self.overflow.sum())
+        return lost
 
     def _use_lists(self) -> bool:
         """Whether this substep takes its self contacts from the Verlet lists: while they hold
@@ -709,7 +716,8 @@ class Simulator:
         u[:, :, 2] *= flip[:, None]
         rot = np.einsum("bij,bjk->bki", u, vt)  # R = V Uᵀ: d ≈ R d0
         dev = d - np.einsum("nij,nj->ni", rot[body], d0)
-        worst = float(np.sqrt(np.max(np.einsum("ni,ni->n", dev, dev))))
+        dev2 = np.einsum("ni,ni->n", dev, dev)[model.self_collision_s]  # the lists' bodies only
+        worst = float(np.sqrt(dev2.max())) if dev2.size else 0.0
         return worst if math.isfinite(worst) else math.inf
 
     def _raise_unstable(self, s_idx: int, frame: int, sub: int) -> None:
