@@ -272,6 +272,23 @@ def build_grid(x, inv_cell, mask, cells, keys, starts, order):
 
 
 @kernel
+def _neighbour_cell(i, o, cells, starts, mask):
+    """Entry range in the grid's ``order`` of neighbour cell o (0..26, x slowest) of particle
+    i's cell; the entries include other cells that share its hash (see :func:`_in_cell`)."""
+    key = _hash(cells[i, 0] + o // 9 - 1, cells[i, 1] + (o // 3) % 3 - 1, cells[i, 2] + o % 3 - 1,
+                mask)
+    return starts[key], starts[key + 1]
+
+
+@kernel
+def _in_cell(i, j, o, cells):
+    """Whether particle j (not i) lies in neighbour cell o of particle i's cell."""
+    return j != i and (cells[j, 0] == cells[i, 0] + o // 9 - 1
+                       and cells[j, 1] == cells[i, 1] + (o // 3) % 3 - 1
+                       and cells[j, 2] == cells[i, 2] + o % 3 - 1)
+
+
+@kernel
 def _is_neighbour(i, j, nbr_ptr, nbr_idx):
     lo = nbr_ptr[i]
     hi = nbr_ptr[i + 1]
@@ -440,39 +457,35 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
         overflow[i] = 0
         return
     if scan_grid:
-        ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                for oz in range(-1, 2):
-                    cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
-                    key = _hash(cx, cy, cz, mask)
-                    for e in range(starts[key], starts[key + 1]):
-                        j = order[e]
-                        if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
-                            continue
-                        if not active[j]:
-                            continue
-                        if inv_m[i] == 0.0 and inv_m[j] == 0.0:
-                            continue
-                        same = body_s[i] == body_s[j]
-                        if same and (use_lists or not (self_s[i] and self_s[j])):
-                            continue  # (self pairs from the lists)
-                        if same:
-                            # the distance first: most of the 27 cells' entries are far
-                            dx = x[j, 0] - x[i, 0]
-                            dy = x[j, 1] - x[i, 1]
-                            dz = x[j, 2] - x[i, 2]
-                            reach = bound[i] + bound[j] + margin
-                            if not (dx * dx + dy * dy + dz * dz <= reach * reach):
-                                continue
-                            if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
-                                              self_exclusion):
-                                continue
-                        ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s,
-                                                                h, margin, normal_iterations)
-                        if ok:
-                            count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j,
-                                                cand_n, cand_h, cand_gap)
+        for o in range(27):
+            lo, hi = _neighbour_cell(i, o, cells, starts, mask)
+            for e in range(lo, hi):
+                j = order[e]
+                if not _in_cell(i, j, o, cells):
+                    continue
+                if not active[j]:
+                    continue
+                if inv_m[i] == 0.0 and inv_m[j] == 0.0:
+                    continue
+                same = body_s[i] == body_s[j]
+                if same and (use_lists or not (self_s[i] and self_s[j])):
+                    continue  # (self pairs from the lists)
+                if same:
+                    # the distance first: most of the 27 cells' entries are far
+                    dx = x[j, 0] - x[i, 0]
+                    dy = x[j, 1] - x[i, 1]
+                    dz = x[j, 2] - x[i, 2]
+                    reach = bound[i] + bound[j] + margin
+                    if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+                        continue
+                    if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
+                                      self_exclusion):
+                        continue
+                ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s,
+                                                        h, margin, normal_iterations)
+                if ok:
+                    count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j,
+                                        cand_n, cand_h, cand_gap)
     if use_lists:
         for c in range(self_count[i]):
             j = np.int64(self_j[i, c])
@@ -536,34 +549,30 @@ def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_pt
         count = 0
         lost = 0
         if self_s[i]:
-            ci0, ci1, ci2 = cells[i, 0], cells[i, 1], cells[i, 2]
-            for ox in range(-1, 2):
-                for oy in range(-1, 2):
-                    for oz in range(-1, 2):
-                        cx, cy, cz = ci0 + ox, ci1 + oy, ci2 + oz
-                        key = _hash(cx, cy, cz, mask)
-                        for e in range(starts[key], starts[key + 1]):
-                            j = order[e]
-                            if j == i or cells[j, 0] != cx or cells[j, 1] != cy or cells[j, 2] != cz:
-                                continue
-                            if body_s[j] != body_s[i] or not self_s[j]:
-                                continue
-                            if inv_m[i] == 0.0 and inv_m[j] == 0.0:
-                                continue
-                            dx = x[j, 0] - x[i, 0]
-                            dy = x[j, 1] - x[i, 1]
-                            dz = x[j, 2] - x[i, 2]
-                            reach = bound[i] + bound[j] + margin + skin
-                            if not (dx * dx + dy * dy + dz * dz <= reach * reach):
-                                continue
-                            if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
-                                              self_exclusion):
-                                continue
-                            if count < cap:
-                                self_j[i, count] = j
-                                count += 1
-                            else:
-                                lost += 1
+            for o in range(27):
+                lo, hi = _neighbour_cell(i, o, cells, starts, mask)
+                for e in range(lo, hi):
+                    j = order[e]
+                    if not _in_cell(i, j, o, cells):
+                        continue
+                    if body_s[j] != body_s[i] or not self_s[j]:
+                        continue
+                    if inv_m[i] == 0.0 and inv_m[j] == 0.0:
+                        continue
+                    dx = x[j, 0] - x[i, 0]
+                    dy = x[j, 1] - x[i, 1]
+                    dz = x[j, 2] - x[i, 2]
+                    reach = bound[i] + bound[j] + margin + skin
+                    if not (dx * dx + dy * dy + dz * dz <= reach * reach):
+                        continue
+                    if _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest,
+                                      self_exclusion):
+                        continue
+                    if count < cap:
+                        self_j[i, count] = j
+                        count += 1
+                    else:
+                        lost += 1
         self_count[i] = count
         overflow[i] = lost
 

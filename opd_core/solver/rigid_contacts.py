@@ -312,22 +312,15 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                                                               rz, nx, ny, nz) + w_o)
                 scratch[i, k] = dl
                 lam[i, k] += dl
-                px += dl * nx
-                py += dl * ny
-                pz += dl * nz
-                mx += ry * dl * nz - rz * dl * ny
-                my += rz * dl * nx - rx * dl * nz
-                mz += rx * dl * ny - ry * dl * nx
+                px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry, rz,
+                                                      dl * nx, dl * ny, dl * nz)
                 if j >= 0 and soft[j]:
                     row_impulse[i, k, 0] += dl * nx
                     row_impulse[i, k, 1] += dl * ny
                     row_impulse[i, k, 2] += dl * nz
-                    spx += dl * nx
-                    spy += dl * ny
-                    spz += dl * nz
-                    smx += ry * dl * nz - rz * dl * ny
-                    smy += rz * dl * nx - rx * dl * nz
-                    smz += rx * dl * ny - ry * dl * nx
+                    spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
+                                                                rx, ry, rz, dl * nx, dl * ny,
+                                                                dl * nz)
         _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
         _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                px, py, pz, mx, my, mz, 1.0)
@@ -372,22 +365,14 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     # its dynamic friction too, Coulomb's μ_k λ against the slip
                     dlt = min(mk * lam[i, k], dlt)
                 fx, fy, fz = -dlt * ux, -dlt * uy, -dlt * uz
-                px += fx
-                py += fy
-                pz += fz
-                mx += ry * fz - rz * fy
-                my += rz * fx - rx * fz
-                mz += rx * fy - ry * fx
+                px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry, rz,
+                                                      fx, fy, fz)
                 if soft_row:
                     row_impulse[i, k, 0] += fx
                     row_impulse[i, k, 1] += fy
                     row_impulse[i, k, 2] += fz
-                    spx += fx
-                    spy += fy
-                    spz += fz
-                    smx += ry * fz - rz * fy
-                    smy += rz * fx - rx * fz
-                    smz += rx * fy - ry * fx
+                    spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
+                                                                rx, ry, rz, fx, fy, fz)
         _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
         _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
                                px, py, pz, mx, my, mz, 1.0)
@@ -450,6 +435,13 @@ def soft_partner_pushes(p, cand_j, cand_count, soft, rigid_contact, contact_w, r
             p[j, 0] -= w * row_impulse[i, k, 0]
             p[j, 1] -= w * row_impulse[i, k, 1]
             p[j, 2] -= w * row_impulse[i, k, 2]
+
+
+@kernel
+def _add_impulse(px, py, pz, mx, my, mz, rx, ry, rz, fx, fy, fz):
+    """The sums (P, L) with impulse f added at lever arm r: P + f, L + r × f."""
+    return (px + fx, py + fy, pz + fz, mx + ry * fz - rz * fy, my + rz * fx - rx * fz,
+            mz + rx * fy - ry * fx)
 
 
 @kernel
@@ -912,12 +904,8 @@ def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, 
                             rz = sz - body_centre[b, 2]
                             dl = pen / (count * _generalized_inverse_mass(
                                 inv_mass, inv_inertia, b, rot, rx, ry, rz, nx, ny, nz))
-                            px += dl * nx
-                            py += dl * ny
-                            pz += dl * nz
-                            mx += ry * dl * nz - rz * dl * ny
-                            my += rz * dl * nx - rx * dl * nz
-                            mz += rx * dl * ny - ry * dl * nx
+                            px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry,
+                                                                  rz, dl * nx, dl * ny, dl * nz)
                     if count == 0:
                         break
                     if pass_ == 1:
