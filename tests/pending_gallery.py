@@ -14,13 +14,17 @@ from test_gallery import friction_runs, timestep_runs  # noqa: F401
 
 def test_frictionless_rider_keeps_sliding(friction_runs):
     """Without friction nothing but the sled's own bumps acts along the contact: the rider keeps
-    most of its 1.5 m/s relative speed, slipping at least 80 % of 1.5 m/s × 0.3 s = 0.45 m."""
+    most of its 1.5 m/s relative speed, slipping at least 80 % of 1.5 m/s × 0.3 s = 0.45 m.
+    (It slips 0.34 m, 0.35 m at 192 substeps: 78 %; the rest is lost on the inelastic bumps of
+    the two particle surfaces, so this needs smoother contact normals, not finer steps.)"""
     m = gallery.measure_friction(friction_runs)[friction_runs[0].label]
     assert m["rider_slip_0_3s_m"] >= 0.8 * 0.45, m
 
 def test_timestep_matches_reference(timestep_runs):
     """At the seed's 3e-2 s step, OPD with its 8 substeps matches the 64-substep reference within
-    the report's default tolerance (1 % RMS of the bounding-box diagonal, worst frame)."""
+    the report's default tolerance (1 % RMS of the bounding-box diagonal, worst frame).
+    (24 %: the finer runs converge — against 256 substeps 13 % at 64, 4.6 % at 128 — but 8
+    substeps do not resolve the rigid box's impact on the lander's bumpy top.)"""
     m = gallery.measure_timestep(timestep_runs)
     assert m[timestep_runs[1].label]["rms_worst_pct"] <= 1.0, m
 
