@@ -586,6 +586,39 @@ def _partner_count(j, counts, skip):
     return max(counts[j], 1)
 
 
+@kernel
+def motion_sums(x, x_ref, body_ptr, out):
+    """Per body (B, 15): Σ x_ref (3), Σ x (3) and Σ x_ref xᵀ (9, row-major), for the best rigid
+    motion since ``x_ref`` (see ``Simulator._deformation``)."""
+    for b in range(body_ptr.shape[0] - 1):
+        for k in range(15):
+            out[b, k] = 0.0
+        for i in range(body_ptr[b], body_ptr[b + 1]):
+            for r in range(3):
+                out[b, r] += x_ref[i, r]
+                out[b, 3 + r] += x[i, r]
+                for c in range(3):
+                    out[b, 6 + 3 * r + c] += x_ref[i, r] * x[i, c]
+
+
+@parallel_kernel
+def rigid_deviation(x, x_ref, body_s, centre, centre_ref, rot, mask, out):
+    """out[i] = |x_i − (c_b + R_b (x_ref_i − c_ref_b))|² for the particles in ``mask`` (else 0)."""
+    for i in prange(x.shape[0]):
+        out[i] = 0.0
+        if not mask[i]:
+            continue
+        b = body_s[i]
+        dx = x_ref[i, 0] - centre_ref[b, 0]
+        dy = x_ref[i, 1] - centre_ref[b, 1]
+        dz = x_ref[i, 2] - centre_ref[b, 2]
+        d = 0.0
+        for r in range(3):
+            e = x[i, r] - centre[b, r] - (rot[b, r, 0] * dx + rot[b, r, 1] * dy + rot[b, r, 2] * dz)
+            d += e * e
+        out[i] = d
+
+
 @parallel_kernel
 def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance, out):
     """Number of closed pair contacts of each particle: gap n·(p_i − p_j) − H below

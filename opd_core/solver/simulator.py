@@ -187,6 +187,8 @@ class Simulator:
             self.self_count = np.zeros(n, dtype=np.int64)
             self.self_overflow = np.zeros(n, dtype=np.int64)
             self.list_x = z((n, 3))
+            self.motion_sums = z((model.body_count, 15))
+            self.deviation = z(n)
             self._lists_valid = False
             self._list_age = 0
             self._list_wait = 0
@@ -703,21 +705,18 @@ class Simulator:
         lists were built would have taken it (m). Rigid motions keep all distances, so while
         this stays below half the skin no pair can have come closer by more than the skin."""
         model = self.model
-        first = model.body_ptr_s[:-1]
-        count = np.diff(model.body_ptr_s)[:, None]
-        x, x0 = self.x, self.list_x
-        c = np.add.reduceat(x, first, axis=0) / count
-        c0 = np.add.reduceat(x0, first, axis=0) / count
-        body = model.body_s
-        d, d0 = x - c[body], x0 - c0[body]
-        cov = np.add.reduceat(d0[:, :, None] * d[:, None, :], first, axis=0)  # Σ d0 dᵀ
-        u, _s, vt = np.linalg.svd(cov)
+        sums = self.motion_sums
+        C.motion_sums(self.x, self.list_x, model.body_ptr_s, sums)
+        count = np.diff(model.body_ptr_s)[:, None].astype(np.float64)
+        c0, c = sums[:, 0:3] / count, sums[:, 3:6] / count
+        cov = sums[:, 6:15].reshape(-1, 3, 3) - count[:, :, None] * c0[:, :, None] * c[:, None, :]
+        u, _s, vt = np.linalg.svd(cov)  # Σ d0 dᵀ = U S Vᵀ → R = V Uᵀ (d ≈ R d0), proper
         flip = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", u, vt)))
         u[:, :, 2] *= flip[:, None]
-        rot = np.einsum("bij,bjk->bki", u, vt)  # R = V Uᵀ: d ≈ R d0
-        dev = d - np.einsum("nij,nj->ni", rot[body], d0)
-        dev2 = np.einsum("ni,ni->n", dev, dev)[model.self_collision_s]  # the lists' bodies only
-        worst = float(np.sqrt(dev2.max())) if dev2.size else 0.0
+        rot = np.ascontiguousarray(np.einsum("bij,bjk->bki", u, vt))
+        C.rigid_deviation(self.x, self.list_x, model.body_s, c, c0, rot, model.self_collision_s,
+                          self.deviation)
+        worst = math.sqrt(float(self.deviation.max()))
         return worst if math.isfinite(worst) else math.inf
 
     def _raise_unstable(self, s_idx: int, frame: int, sub: int) -> None:
