@@ -72,12 +72,13 @@ def test_momentum_conserved_without_gravity_and_ground(stiffness):
     assert np.abs(p1 - p0).max() < 1e-10 * max(1.0, np.abs(p0).max())
 
 
-@pytest.mark.parametrize("lower, upper", [(1.0, 1.0), (0.8, 1.0), (1.0, 0.8)])
+@pytest.mark.parametrize("lower, upper", [(1.0, 1.0), (0.8, 1.0), (1.0, 0.8), (0.8, 0.5)])
 def test_colliding_bodies_conserve_momentum(lower, upper):
     """A box thrown off-centre onto another (no gravity, no ground): the contact between the
     bodies exchanges equal and opposite impulses, so the total momentum stays what it was to
     round-off (before, each rigid body solved its own side against the other's velocity and a
-    rigid box dropped on another, or on a soft one, gained 30 % of its momentum sideways). For
+    rigid box dropped on another, or on a soft one, gained 30 % of its momentum sideways; two
+    soft ones lost 3 % to their per-particle averages). For
     two rigid bodies the angular momentum is kept to 1 %: the impulses conserve it exactly, the
     free flight turns a body at constant ω (no gyroscopic term), which keeps it only for a spin
     about a principal axis."""
