@@ -578,6 +578,15 @@ def self_pair_lists(x, bound, cells, starts, order, mask, body_s, self_s, nbr_pt
 
 
 @kernel
+def _pair_gap(pos, i, j, c, cand_n, cand_h):
+    """Gap n·(pos_i − pos_j) − H of particle i's pair contact c with j at positions ``pos``
+    (negative: overlap). One expression for every pass, so the contact counts and the
+    corrections agree on which contacts are closed."""
+    return (cand_n[i, c, 0] * (pos[i, 0] - pos[j, 0]) + cand_n[i, c, 1] * (pos[i, 1] - pos[j, 1])
+            + cand_n[i, c, 2] * (pos[i, 2] - pos[j, 2]) - cand_h[i, c])
+
+
+@kernel
 def _partner_count(j, counts, skip):
     """The contact count that splits partner j's mass in a pair contact: its own, or 1 for a
     particle of an unpinned rigid body (whose pass splits the body's mass over its contacts)."""
@@ -631,8 +640,7 @@ def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance,
                 j = cand_j[i, c]
                 if skip[j] and soft[i]:
                     continue
-                gap = (cand_n[i, c, 0] * (p[i, 0] - p[j, 0]) + cand_n[i, c, 1] * (p[i, 1] - p[j, 1])
-                       + cand_n[i, c, 2] * (p[i, 2] - p[j, 2]) - cand_h[i, c])
+                gap = _pair_gap(p, i, j, c, cand_n, cand_h)
                 if gap < tolerance * cand_h[i, c]:
                     k += 1
         out[i] = k
@@ -689,8 +697,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             if skip[j] and soft[i]:
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-            C = (nx * (p[i, 0] - p[j, 0]) + ny * (p[i, 1] - p[j, 1]) + nz * (p[i, 2] - p[j, 2])
-                 - cand_h[i, c])
+            C = _pair_gap(p, i, j, c, cand_n, cand_h)
             if C >= 0.0:
                 continue
             pen = -C
@@ -776,8 +783,7 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
             if skip[j] and soft[i]:
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-            gap = (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1]) + nz * (x[i, 2] - x[j, 2])
-                   - cand_h[i, c])
+            gap = _pair_gap(x, i, j, c, cand_n, cand_h)
             if not gap < 0.01 * cand_h[i, c]:
                 continue
             un = (nx * (v_pre[i, 0] - v_pre[j, 0]) + ny * (v_pre[i, 1] - v_pre[j, 1])

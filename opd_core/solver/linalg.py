@@ -212,3 +212,19 @@ def set_rigid_velocity(v, omega, x, i, cx, cy, cz, vx, vy, vz, wx, wy, wz):
     omega[i, 0] = wx
     omega[i, 1] = wy
     omega[i, 2] = wz
+
+
+@kernel
+def set_rigid_pose(p, qp, q_rest, rest_rel, i, b, body_centre, body_quat):
+    """p_i = c + R r̄_i and q_i = q_body q̄_i: particle i where its rigid body b's pose puts it."""
+    qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(qw, qx, qy, qz)
+    bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
+    p[i, 0] = body_centre[b, 0] + r00 * bx + r01 * by + r02 * bz
+    p[i, 1] = body_centre[b, 1] + r10 * bx + r11 * by + r12 * bz
+    p[i, 2] = body_centre[b, 2] + r20 * bx + r21 * by + r22 * bz
+    rw, rx, ry, rz = quat_mul(qw, qx, qy, qz, q_rest[i, 0], q_rest[i, 1], q_rest[i, 2], q_rest[i, 3])
+    qp[i, 0] = rw
+    qp[i, 1] = rx
+    qp[i, 2] = ry
+    qp[i, 3] = rz

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_velocity, support
+from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_pose, set_rigid_velocity, support
 
 
 @kernel
@@ -914,16 +914,5 @@ def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, 
                 if count == 0:
                     break  # out of everything: the next sweeps would find nothing either
             # its particles where the body went (the next level reads them)
-            qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(qw, qx, qy, qz)
             for i in range(lo, body_ptr[b + 1]):
-                bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
-                p[i, 0] = body_centre[b, 0] + r00 * bx + r01 * by + r02 * bz
-                p[i, 1] = body_centre[b, 1] + r10 * bx + r11 * by + r12 * bz
-                p[i, 2] = body_centre[b, 2] + r20 * bx + r21 * by + r22 * bz
-                rw, rx_, ry_, rz_ = quat_mul(qw, qx, qy, qz, q_rest[i, 0], q_rest[i, 1],
-                                             q_rest[i, 2], q_rest[i, 3])
-                qp[i, 0] = rw
-                qp[i, 1] = rx_
-                qp[i, 2] = ry_
-                qp[i, 3] = rz_
+                set_rigid_pose(p, qp, q_rest, rest_rel, i, b, body_centre, body_quat)

@@ -37,7 +37,8 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import add_particle_momentum, extract_rotation, quat_mul, quat_to_mat, set_rigid_velocity
+from .linalg import (add_particle_momentum, extract_rotation, quat_mul, quat_to_mat, set_rigid_pose,
+                     set_rigid_velocity)
 
 
 @parallel_kernel
@@ -320,18 +321,7 @@ def rigid_apply(p, qp, q_rest, rest_rel, body_s, rigid, body_centre, body_quat):
     for i in prange(n):
         if not rigid[i]:
             continue
-        b = body_s[i]
-        qw, qx, qy, qz = body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3]
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(qw, qx, qy, qz)
-        bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
-        p[i, 0] = body_centre[b, 0] + r00 * bx + r01 * by + r02 * bz
-        p[i, 1] = body_centre[b, 1] + r10 * bx + r11 * by + r12 * bz
-        p[i, 2] = body_centre[b, 2] + r20 * bx + r21 * by + r22 * bz
-        rw, rx, ry, rz = quat_mul(qw, qx, qy, qz, q_rest[i, 0], q_rest[i, 1], q_rest[i, 2], q_rest[i, 3])
-        qp[i, 0] = rw
-        qp[i, 1] = rx
-        qp[i, 2] = ry
-        qp[i, 3] = rz
+        set_rigid_pose(p, qp, q_rest, rest_rel, i, body_s[i], body_centre, body_quat)
 
 
 @parallel_kernel

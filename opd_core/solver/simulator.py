@@ -212,7 +212,7 @@ class Simulator:
             self.body_motion = z((nb, 9))
             self.damp_active = self.damping_factor > 0.0
             self.x_mid = z((n, 3))
-        if model.uses_pairs or model.uses_rigid_contacts:
+        if model.uses_pairs:
             self.v_other = z((n, 3))
         if model.uses_colliders:
             self.collider_plane = z((n, 4))
@@ -536,20 +536,16 @@ class Simulator:
                                model.planar_s, self.body_centre, self.body_quat)
         if model.uses_inter_body:
             # shock propagation through stacks: bottom up, each body out of the ones below it
-            cand_j, cand_n, cand_h, cand_count = self._pair_tables()
+            cand_j, _n, _h, cand_count = self._pair_tables()
             top = RC.rigid_levels(model.body_ptr_s, model.body_planar, cand_j, cand_count,
                                   model.body_s, model.soft_s, model.contact_w_s, self.contact_lam,
                                   self.near, self.near_count, self.levels)
             if top > 0:
-                use_g, nx, ny, nz, height, g_ms, g_mk, g_e = self._plane_args()
-                planes = ((self.collider_plane, self.collider_mu) if model.uses_colliders
-                          else (self.no_planes, self.no_plane_mu))
                 RC.rigid_shock_positions(self.shape, model.body_ptr_s, model.body_planar,
                                          model.body_mass, model.body_inv_inertia,
                                          model.rest_rel_s, model.q_rest_s, model.mu_s_s,
-                                         model.mu_k_s, model.bounce_s, use_g, nx, ny, nz, height,
-                                         g_ms, g_mk, g_e, *planes, cand_j, cand_n, cand_h,
-                                         cand_count, model.body_s, model.soft_s, model.contact_w_s, self.p,
+                                         model.mu_k_s, model.bounce_s, *tables,
+                                         model.body_s, model.soft_s, model.contact_w_s, self.p,
                                          self.qp, self.body_centre, self.body_quat, self.near,
                                          self.near_count, self.levels, top, SHOCK_SWEEPS,
                                          self.depth_rigid)
@@ -642,7 +638,7 @@ class Simulator:
         if n_active == 0:
             self.cand_count[:] = 0
             return 0
-        cell = 2.0 * bound + 2.0 * dev * h + self.contact_margin
+        cell = reach
         lists = model.uses_self_collision and self._use_lists()
         rebuild = lists and not self._lists_valid
         if rebuild:
