@@ -75,10 +75,10 @@ SCENES: dict[str, GalleryScene] = {s.name: s for s in (
                 body_material={"rider": {"static_friction": 2.0, "dynamic_friction": 2.0}}),
     )),
     GalleryScene("skinning", "the skinned Duck"),
-    GalleryScene("timestep", "frame step 3e-2 s: the seed's 1 substep, OPD's 8, reference 64", (
+    GalleryScene("timestep", "frame step 3e-2 s: the seed's 1 substep, OPD's 16, reference 128", (
         Variant("1 substep (the seed)", solver={"substeps": 1}),
-        Variant("8 substeps (scene)"),
-        Variant("64 substeps (reference)", solver={"substeps": 64}),
+        Variant("16 substeps (scene)"),
+        Variant("128 substeps (reference)", solver={"substeps": 128}),
     )),
     GalleryScene("ducks", "three Ducks dropped onto each other"),
 )}
@@ -595,7 +595,8 @@ def render_generator(runs, path):
                 ax.add_collection(LineCollection(seg, colors="k", linewidths=0.3))
                 st = g.meta["stats"]
                 ax.set_title(f"{run.names[k]}: {st['particles']} p, {st['edges']} e\n"
-                             f"coverage {st['coverage']:.2f}", fontsize=7)
+                             f"coverage {st['coverage']:.2f} ({st.get('coverage_interior', st['coverage']):.2f} inside)",
+                             fontsize=7)
             else:
                 ax.set_title(f"t = {f / run.fps:.1f} s", fontsize=7)
             ax.axhline(0.0, color="0.3", lw=1)
@@ -670,6 +671,7 @@ def measure_generator(runs: Sequence[Run]) -> dict[str, Any]:
     for k, name in enumerate(run.names):
         st = run.graphs[k].meta["stats"]
         out[name] = {"particles": st["particles"], "edges": st["edges"], "coverage": st["coverage"],
+                     "coverage_interior": st.get("coverage_interior", st["coverage"]),
                      "outside": st["outside"], "components": st["components"],
                      "final_shape_error": float(err[k][-1]), "max_shape_error": float(err[k].max())}
     return out
@@ -754,7 +756,7 @@ def render(name: str, out_dir: str | os.PathLike[str], picture_dir: str | os.Pat
         from .report import ReportSettings, run_report
 
         rep = run_report(load_scene(name), out / name / "report",
-                         ReportSettings(max_substeps=8, max_iterations=2, repeats=1, workers=1))
+                         ReportSettings(max_substeps=32, max_iterations=2, repeats=1, workers=1))
         dest = pictures / "timestep_report.png"
         dest.write_bytes(Path(rep.paths["png"]).read_bytes())
         result["report"] = {"recommendation": rep.recommendation, "converged": rep.converged,

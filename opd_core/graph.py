@@ -14,6 +14,9 @@ name         shape     meaning
 ``nbr_idx``  (E2,)     int64 neighbour indices: self excluded, sorted per row, symmetric
 ``body``     (N,)      int64 body (connected component) index, 0..B-1
 ``meta``     ()        JSON string: settings, version, statistics
+``normal``   (N, 3)    optional float64 outward unit surface normal of a particle on a
+                       face of the mesh, at rest; zero for the others (edges, corners,
+                       interior). Older files without it load with all zeros.
 ===========  ========  ==============================================================
 
 Loading checks shapes, finiteness, unit quaternions and symmetry, so a damaged or hand-made
@@ -49,6 +52,7 @@ class ParticleGraph:
     nbr_idx: np.ndarray
     body: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    normal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.x = np.ascontiguousarray(self.x, dtype=np.float64)
@@ -59,6 +63,9 @@ class ParticleGraph:
         self.nbr_idx = np.ascontiguousarray(self.nbr_idx, dtype=np.int64)
         self.body = np.ascontiguousarray(self.body, dtype=np.int64)
         self.meta = dict(self.meta)
+        if self.normal is None:
+            self.normal = np.zeros((self.x.shape[0] if self.x.ndim == 2 else 0, 3))
+        self.normal = np.ascontiguousarray(self.normal, dtype=np.float64)
         self.validate(InputError)
 
     # ------------------------------------------------------------------ checks
@@ -67,7 +74,7 @@ class ParticleGraph:
         n = self.x.shape[0] if self.x.ndim == 2 else -1
         expect = {
             "x": (n, 3), "q": (n, 4), "radii": (n, 3), "m": (n,),
-            "nbr_ptr": (n + 1,), "body": (n,),
+            "nbr_ptr": (n + 1,), "body": (n,), "normal": (n, 3),
         }
         if n < 1 or self.x.shape != (n, 3):
             raise error(f"particle graph: x has shape {self.x.shape}; expected (N, 3) with N >= 1")
@@ -80,7 +87,7 @@ class ParticleGraph:
                 )
         if self.nbr_idx.ndim != 1:
             raise error(f"particle graph: nbr_idx must be 1-D, got shape {self.nbr_idx.shape}")
-        for name in ("x", "q", "radii", "m"):
+        for name in ("x", "q", "radii", "m", "normal"):
             arr = getattr(self, name)
             if not np.all(np.isfinite(arr)):
                 bad = int(np.argwhere(~np.isfinite(arr))[0][0])
@@ -91,6 +98,11 @@ class ParticleGraph:
         if np.any(self.m <= 0.0):
             bad = int(np.argmin(self.m))
             raise error(f"particle graph: mass of particle {bad} = {self.m[bad]} must be > 0")
+        nn = np.linalg.norm(self.normal, axis=1)
+        if np.any((nn != 0.0) & (np.abs(nn - 1.0) > 1e-6)):
+            bad = int(np.argmax((nn != 0.0) * np.abs(nn - 1.0)))
+            raise error(f"particle graph: normal of particle {bad} has length {nn[bad]:.9g}; "
+                        f"it must be a unit vector or zero (no face)")
         qn = np.linalg.norm(self.q, axis=1)
         if np.any(np.abs(qn - 1.0) > 1e-6):
             bad = int(np.argmax(np.abs(qn - 1.0)))
@@ -160,7 +172,7 @@ class ParticleGraph:
         path = Path(path)
         if path.suffix != ".npz":
             raise InputError(f"graph file {str(path)!r} must end in .npz; rename the output")
-        arrays = {name: getattr(self, name) for name in GRAPH_ARRAYS}
+        arrays = {name: getattr(self, name) for name in GRAPH_ARRAYS + ("normal",)}
         arrays["meta"] = np.array(json.dumps(self.meta, sort_keys=True))
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
@@ -189,6 +201,8 @@ class ParticleGraph:
                         f"by OPD's ParticleGraph.save"
                     )
                 arrays = {k: np.array(data[k]) for k in GRAPH_ARRAYS}
+                if "normal" in data.files:
+                    arrays["normal"] = np.array(data["normal"])
                 meta_raw = data["meta"]
                 meta = json.loads(str(meta_raw[()])) if meta_raw.shape == () else None
         except FileFormatError:
@@ -199,8 +213,8 @@ class ParticleGraph:
             ) from None
         if not isinstance(meta, dict):
             raise FileFormatError(f"graph file {str(path)!r}: meta is not a JSON object")
-        for name in ("x", "q", "radii", "m"):
-            if arrays[name].dtype.kind != "f":
+        for name in ("x", "q", "radii", "m", "normal"):
+            if name in arrays and arrays[name].dtype.kind != "f":
                 raise FileFormatError(f"graph file {str(path)!r}: {name} is not floating point")
         for name in ("nbr_ptr", "nbr_idx", "body"):
             if arrays[name].dtype.kind not in "iu":

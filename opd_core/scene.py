@@ -325,7 +325,7 @@ class Scene:
             for arr in (b.vertices, b.faces, b.matrix_world, b.pin_vertices):
                 h.update(b"none" if arr is None else np.ascontiguousarray(arr).tobytes())
             if b.graph is not None:
-                for name in ("x", "q", "radii", "m", "nbr_ptr", "nbr_idx", "body"):
+                for name in ("x", "q", "radii", "m", "nbr_ptr", "nbr_idx", "body", "normal"):
                     h.update(np.ascontiguousarray(getattr(b.graph, name)).tobytes())
         for c in self.colliders:
             add((c.name, c.static_friction, c.dynamic_friction))

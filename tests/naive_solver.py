@@ -61,6 +61,29 @@ def contact_normal(ma, mb, d, iterations=4):
     return n
 
 
+def face_blend(n, face_a, face_b):
+    """The Minkowski normal n (a → b) leaned towards the face normal that agrees best with it:
+    a's, minus b's, or their normalized mean (the first best in that order)."""
+    from opd_core.solver.contacts import FACE_COS_FULL, FACE_COS_NONE
+
+    options = []
+    if face_a @ face_a > 0:
+        options.append(face_a)
+    if face_b @ face_b > 0:
+        options.append(-face_b)
+    if len(options) == 2 and np.linalg.norm(options[0] + options[1]) > 1.0:
+        options.append((options[0] + options[1]) / np.linalg.norm(options[0] + options[1]))
+    if not options:
+        return n
+    cos = [n @ o for o in options]
+    k = int(np.argmax(cos))
+    if not cos[k] > FACE_COS_NONE:
+        return n
+    beta = min(1.0, (cos[k] - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE))
+    blended = (1 - beta) * n + beta * options[k]
+    return blended / np.linalg.norm(blended)
+
+
 class NaiveSolver:
     """Reference for :class:`opd_core.solver.Simulator` on the same model (solver order)."""
 
@@ -501,7 +524,7 @@ class NaiveSolver:
             quat[b] = quat_multiply_np(q[i0], quat_conjugate_np(md.q_rest_s[i0]))
         return centre, quat
 
-    def pairs(self, x, v, shapes):
+    def pairs(self, x, v, shapes, faces):
         md, h = self.model, self.h
         n = md.particle_count
         margin = 0.1 * md.bound_s.mean()
@@ -525,6 +548,8 @@ class NaiveSolver:
                 if np.linalg.norm(d) > reach:
                     continue
                 nrm = contact_normal(shapes[a], shapes[b], d)
+                if not same and md.uses_face_normals:
+                    nrm = face_blend(nrm, faces[a], faces[b])
                 hs = support(shapes[a], nrm) + support(shapes[b], nrm)
                 gap = nrm @ d - hs
                 approach = 0.0 if same else -(nrm @ rv) * h
@@ -578,7 +603,8 @@ class NaiveSolver:
             qp[i] /= np.linalg.norm(qp[i])
         shapes = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
         self._shapes = shapes
-        pairs = self.pairs(x, v, shapes) if md.uses_pairs else None
+        faces = [quat_to_matrix_np(q[i]) @ md.face_normal_s[i] for i in range(n)]
+        pairs = self.pairs(x, v, shapes, faces) if md.uses_pairs else None
         contacts = None
         if md.uses_rigid_contacts:
             first = md.body_ptr_s[:-1]

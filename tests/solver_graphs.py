@@ -88,7 +88,20 @@ def jittered(graph: ParticleGraph, seed=0, amount=0.05, rotate=True, aspect=True
     q = random_rotations(n, seed + 1) if rotate else graph.q
     radii = graph.radii * (rng.uniform(0.6, 1.0, size=(n, 3)) if aspect else 1.0)
     m = 1000.0 * 4.0 / 3.0 * np.pi * radii.prod(axis=1)
-    return ParticleGraph(x, q, radii, m, graph.nbr_ptr, graph.nbr_idx, graph.body, dict(graph.meta))
+    return ParticleGraph(x, q, radii, m, graph.nbr_ptr, graph.nbr_idx, graph.body, dict(graph.meta),
+                         graph.normal)
+
+
+def with_face_normals(graph: ParticleGraph) -> ParticleGraph:
+    """Copy of a box-shaped ``graph`` whose particles carry the normal of the box face they
+    are nearest to (relative to the box's half-extents; ties to the first axis)."""
+    lo, hi = graph.x.min(0), graph.x.max(0)
+    rel = (graph.x - 0.5 * (lo + hi)) / np.maximum(0.5 * (hi - lo), 1e-12)
+    axis = np.argmax(np.abs(rel), axis=1)
+    normal = np.zeros_like(graph.x)
+    normal[np.arange(graph.particle_count), axis] = np.where(rel[np.arange(graph.particle_count), axis] < 0, -1.0, 1.0)
+    return ParticleGraph(graph.x, graph.q, graph.radii, graph.m, graph.nbr_ptr, graph.nbr_idx,
+                         graph.body, dict(graph.meta), normal)
 
 
 def voxel_bunny(target_particles, path="tests/data/bunny.ply", height=None):
@@ -115,9 +128,11 @@ def moved(graph, offset=(0.0, 0.0, 0.0), rotation=None):
 
     x = graph.x
     q = graph.q
+    normal = graph.normal
     if rotation is not None:
         c = x.mean(0)
         x = (x - c) @ quat_to_matrix_np(rotation).T + c
         q = quat_multiply_np(np.broadcast_to(rotation, q.shape), q)
+        normal = normal @ quat_to_matrix_np(rotation).T
     return ParticleGraph(x + np.asarray(offset), q, graph.radii, graph.m, graph.nbr_ptr,
-                         graph.nbr_idx, graph.body, graph.meta)
+                         graph.nbr_idx, graph.body, graph.meta, normal)

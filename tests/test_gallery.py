@@ -2,7 +2,6 @@
 
 One module-scoped fixture per scene bakes its variants once (``opd_core.gallery.run_scene``); the
 tests only measure. Where the seed showed a defect, the test checks that OPD does not have it.
-Checks that fail because of a solver defect live in ``test_gallery_pending.py`` (same fixtures).
 """
 
 from __future__ import annotations
@@ -74,7 +73,7 @@ def test_damping_removes_wobble_but_not_rigid_motion(damping_runs):
     assert damped["jelly_max_shape_error"] < free["jelly_max_shape_error"]
     # rigid motion: damping takes nothing of the spin, angular momentum or horizontal speed
     assert free["spinner_flight_frames"][1] >= 30
-    # (the undamped spinner loses as much or more: its own wobble; see test_gallery_pending.py)
+    # (the undamped spinner loses as much or more: its own wobble)
     for key in ("spinner_spin_ratio", "spinner_angular_momentum_ratio"):
         assert damped[key] >= 0.99 * free[key], key
     assert damped["spinner_horizontal_speed_ratio"] == pytest.approx(1.0, abs=0.005)
@@ -94,7 +93,7 @@ def test_bounce_orders_rebounds_without_nan(bounce_runs):
     assert first[2] < 0.05                      # restitution 0: no real bounce
     for label in labels:
         assert m[label]["finite"], label
-    # the resting box stays put: no fly-off (coming fully to rest: test_gallery_pending.py)
+    # the resting box stays put: no fly-off (coming fully to rest: the next test)
     for label in labels:
         assert m[label]["resting_max_speed"] < 0.5, label
 
@@ -145,11 +144,16 @@ def test_soft_body_recovers_from_the_landing(stiffness_runs, tmp_path):
 
 # --------------------------------------------------------------------------- friction
 def test_ground_friction_stops_the_loaded_sled_by_coulomb(friction_runs):
-    """Ground friction μ = 1 stops the sled (2 m/s) after about v² / (2 μ g) = 0.20 m, with
-    the rider on it (its contact with the sled now exchanges equal and opposite impulses:
-    before, the rider's landing pressed the sled into the ground and it stopped after 0.10 m)."""
+    """Ground friction μ = 1 stops the sled (2 m/s) with the rider on it after
+    v² / (2 μ g (1 + m_r / m_s)) = 0.16 m (before the contacts between bodies exchanged equal
+    and opposite impulses, the rider's landing pressed the sled into the ground and it stopped
+    after 0.10 m)."""
     m = gallery.measure_friction(friction_runs)[friction_runs[1].label]
-    assert m["sled_distance_m"] == pytest.approx(2.0**2 / (2 * 9.81), rel=0.3), m
+    # the frictionless rider's weight rides on the sled: the ground's friction μ (m_s + m_r) g
+    # slows the sled alone, at μ g (1 + m_r / m_s)
+    run = friction_runs[1]
+    ratio = float(run.mass(run.body("rider")).sum() / run.mass(run.body("sled")).sum())
+    assert m["sled_distance_m"] == pytest.approx(2.0**2 / (2 * 9.81 * (1 + ratio)), rel=0.15), m
 
 
 def test_friction_distances(friction_runs):
@@ -161,20 +165,25 @@ def test_friction_distances(friction_runs):
     assert ground["sled_distance_m"] < 0.3 * none["sled_distance_m"]
     assert ground["sled_final_speed"] < 0.01                 # stopped
     assert none["sled_final_speed"] > 1.8
-    # particle friction: the rider's slip over the sled is smaller than without friction (by
-    # little: without friction the rider's spheres catch on the sled's as inelastic bumps and
-    # slip only 13 cm instead of 45 cm; see test_frictionless_rider_keeps_sliding, pending)
-    assert abs(particles["rider_slip_0_3s_m"]) < 0.9 * none["rider_slip_0_3s_m"]
-    assert abs(particles["rider_relative_speed_0_3s"]) < 0.5 * abs(none["rider_relative_speed_0_3s"])
-    # and the sled itself still glides on the frictionless ground
-    assert particles["sled_distance_m"] > 2.5
-    # the physically right numbers: Coulomb μ = 1 stops the sled (2 m/s) after v² / (2 μ g) and
-    # the rider (1.5 m/s faster) after 1.5² / (2 μ g) of slip, and friction never reverses a slip
-    # (with the rider on board the sled stops sooner than v² / (2 μ g); alone it slides
-    # 0.213 m against 0.204: see test_ground_friction_stops_the_loaded_sled_by_coulomb, pending)
-    assert ground["sled_distance_m"] < 2.0**2 / (2 * 9.81) * 1.3
-    assert particles["rider_slip_0_3s_m"] == pytest.approx(1.5**2 / (2 * 9.81), rel=0.35)
-    assert abs(particles["rider_relative_speed_0_3s"]) < 0.05
+    assert abs(particles["rider_slip_0_3s_m"]) < 0.5 * none["rider_slip_0_3s_m"]
+    assert abs(particles["rider_relative_speed_0_3s"]) < 0.05   # carried along: no slip left
+    assert particles["sled_distance_m"] > 2.5   # and the sled still glides on the frictionless ground
+    # the physically right numbers, Coulomb with μ = 1 (the mean of the two sides). The sled
+    # takes the friction the rider feels: their relative speed falls at μ g (1 + m_r / m_s),
+    # the rider's 1.5 m/s of slip stops after 1.5² / (2 μ g (1 + m_r / m_s))
+    run = friction_runs[2]
+    ratio = float(run.mass(run.body("rider")).sum() / run.mass(run.body("sled")).sum())
+    assert particles["rider_slip_0_3s_m"] == pytest.approx(1.5**2 / (2 * 9.81 * (1 + ratio)), rel=0.15)
+
+
+def test_frictionless_rider_keeps_sliding(friction_runs):
+    """Without friction nothing acts along the contact: the rider keeps its 1.5 m/s relative
+    speed and slips at least 90 % of 1.5 m/s × 0.3 s = 0.45 m. (It slipped 0.34 m, 78 %, while
+    the contact normals between the two bodies' particles tilted with their offsets across the
+    faces: the bumps of the ellipsoid layers braked it.)"""
+    m = gallery.measure_friction(friction_runs)[friction_runs[0].label]
+    assert m["rider_slip_0_3s_m"] >= 0.9 * 0.45, m
+    assert m["rider_relative_speed_0_3s"] >= 0.95 * 1.5, m
 
 
 # --------------------------------------------------------------------------- skinning
@@ -198,21 +207,40 @@ def test_skinning_rest_frame_is_the_input_mesh(skinning_runs):
 # --------------------------------------------------------------------------- time step
 def test_timestep_no_missed_collisions(timestep_runs):
     """Seed at h = 3e-2: "some collisions are not detected". OPD at the same frame step with its
-    substeps: the rigid box never enters the lander and neither sinks into the ground. (The
+    substeps: the second box never enters the lander and neither sinks into the ground. (The
     seed's own setting, 1 substep, is baked for the picture: OPD's contacts catch the boxes
-    even there, but the lander is squashed into the ground and the error is twice as large.)"""
+    even there, but its error is many times larger.)"""
     m = gallery.measure_timestep(timestep_runs)
     seed, opd, ref = (m[r.label] for r in timestep_runs)
     run = timestep_runs[1]
     min_radius = min(float(g.radii.min()) for g in run.graphs)
     assert opd["dropper_contact_frame"] < run.x.shape[0]     # the boxes do meet
     assert opd["dropper_centres_inside_lander"] == 0
-    assert opd["lowest_point_m"] > -min_radius
+    assert opd["lowest_point_m"] > -0.01 * min_radius
     assert ref["dropper_centres_inside_lander"] == 0
-    # the dropper ends on top of the lander or beside it, never inside or under it
-    assert opd["dropper_final_height_m"] > 0.05
-    assert seed["lowest_point_m"] < -min_radius               # 1 substep: squashed, for contrast
-    assert seed["rms_worst_pct"] > 2 * opd["rms_worst_pct"]
+    # the dropper ends on top of the lander: its bottom face on the lander's top
+    assert opd["dropper_final_height_m"] == pytest.approx(0.15 + 0.075, abs=0.002)
+    assert seed["dropper_centres_inside_lander"] == 0
+    assert seed["rms_worst_pct"] > 10 * opd["rms_worst_pct"]
+
+
+def test_timestep_matches_reference(timestep_runs):
+    """At the seed's 3e-2 s frame step, OPD with the scene's substeps (16: what the report
+    picks for its default tolerance) matches the 128-substep reference within that tolerance,
+    1 % RMS of the bounding-box diagonal at the worst frame."""
+    m = gallery.measure_timestep(timestep_runs)
+    assert m[timestep_runs[1].label]["rms_worst_pct"] <= 1.0, m
+
+
+def test_timestep_landing_flat_does_not_slide(timestep_runs):
+    """The seed's "sliding artefact": a box landing flat must not drift sideways. Before the
+    second box reaches it, the lander's centre moves less than 1 % of its width (3 mm) — at
+    every step, the seed's single one included. (With ellipsoids that poked through the
+    mesh's faces by different amounts it landed on its lowest bump, tipped, and drifted 6 mm
+    at 8 substeps and 11 mm at 64.)"""
+    m = gallery.measure_timestep(timestep_runs)
+    for run in timestep_runs:
+        assert m[run.label]["lander_drift_before_contact_m"] < 0.003, (run.label, m[run.label])
 
 
 # --------------------------------------------------------------------------- ducks
@@ -268,7 +296,7 @@ def test_generator_counts_coverage_and_edges(generator_runs):
         st = g.meta["stats"]
         gen = body.generator
         counts[body.name] = st["particles"]
-        assert st["coverage"] > 0.85, body.name
+        assert st["coverage_interior"] > 0.85 and st["outside"] < 0.01, body.name
         assert st["components"] == 1, body.name
         deg = np.diff(g.nbr_ptr)
         assert deg.max() <= gen.max_num_neighbors

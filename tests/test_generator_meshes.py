@@ -27,7 +27,11 @@ def test_graph_is_sound(real):
     check_graph(g, v, f, field)
     s = g.meta["stats"]
     assert abs(g.particle_count - N) <= 0.03 * N, name
-    assert s["coverage"] > 0.9 and s["outside"] < 0.08, (name, s)
+    # the interior as well covered as before the surface cells were flattened onto the
+    # surface (0.96), the dimples between their tangent points cost part of the outer layer;
+    # nothing sticks out (was 3–4 %) and the mass is the mesh's (was 15 % over)
+    assert s["coverage_interior"] > 0.9 and s["coverage"] > 0.75 and s["outside"] < 0.01, (name, s)
+    assert 0.9 < s["total_mass"] / (1000.0 * s["mesh_volume"]) < 1.1, (name, s)
     assert s["degree_min"] >= 1 and s["degree_mean"] > 7
 
 

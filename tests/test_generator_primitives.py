@@ -24,11 +24,11 @@ def test_sphere_fills_the_volume(sphere):
     # the volume, not the surface: centres spread over radii like a uniform ball (r³ uniform)
     r = np.linalg.norm(g.x, axis=1)
     assert np.median(r) < 0.85 and r.min() < 0.35
-    assert s["coverage"] > 0.9 and s["outside"] < 0.08
+    assert s["coverage_interior"] > 0.9 and s["coverage"] > 0.85 and s["outside"] < 0.01
     assert 6 <= s["degree_mean"] <= 9
     assert np.all(g.degrees() >= 3)
     # masses: density × ellipsoid volume, about the mass of the ball
-    assert 0.9 < g.m.sum() / (1000.0 * s["mesh_volume"]) < 1.3
+    assert 0.95 < g.m.sum() / (1000.0 * s["mesh_volume"]) < 1.1
     assert abs(s["mesh_volume"] - 4 / 3 * np.pi * 0.986) < 0.1  # icosphere(3) is a bit smaller
 
 
@@ -37,7 +37,36 @@ def test_box_and_torus():
         g = generate(v, f, num_candidate_centers=N)
         check_graph(g, v, f)
         assert g.body_count == 1 and not g.meta["warnings"]
-        assert g.meta["stats"]["coverage"] > 0.9 and g.meta["stats"]["outside"] < 0.1
+        s = g.meta["stats"]
+        assert s["coverage_interior"] > 0.9 and s["coverage"] > 0.8 and s["outside"] < 0.01
+        assert 0.95 < g.m.sum() / (1000.0 * s["mesh_volume"]) < 1.1
+
+
+def test_box_faces_are_flat():
+    """The surface cells' ellipsoids touch the faces and stop there: along each axis the
+    particles reach exactly the box's face, the particles on a face touch it, and they carry
+    the face's normal. (Moment-matched ellipsoids poked up to 37 % of a cell through the
+    faces by different amounts: the box landed on its lowest bump and tipped.)"""
+    size = np.array([1.0, 2.0, 3.0])
+    v, f = box(tuple(size))
+    g = generate(v, f, num_candidate_centers=N)
+    rot = g.rotation_matrices()
+    shape = np.einsum("nij,nj,nkj->nik", rot, g.radii**2, rot)
+    on_face = np.linalg.norm(g.normal, axis=1) > 0
+    assert on_face.sum() > 0.3 * g.particle_count
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            n = np.zeros(3)
+            n[axis] = sign
+            reach = g.x @ n + np.sqrt(np.einsum("i,nij,j->n", n, shape, n))
+            assert np.isclose(reach.max(), size[axis] / 2, rtol=0, atol=1e-9 * size.max())
+            mine = on_face & np.all(np.isclose(g.normal, n, atol=1e-9), axis=1)
+            assert mine.sum() >= 2
+            # (a cell that owns only a sliver of the face grows at most 1.5× towards it)
+            touching = np.isclose(reach[mine], size[axis] / 2, rtol=0, atol=1e-9 * size.max())
+            assert touching.mean() >= 0.9, (axis, sign, touching.mean())
+    # every normal is one of the six face normals
+    assert np.allclose(np.sort(np.abs(g.normal[on_face]), axis=1), [0.0, 0.0, 1.0], atol=1e-9)
 
 
 def test_edges_do_not_jump_between_two_prongs():
@@ -67,7 +96,12 @@ def test_thin_plate_gets_flat_ellipsoids():
     thin_axis = g.rotation_matrices()[:, :, 2]
     assert np.median(np.abs(thin_axis[:, 2])) > 0.9
     assert np.all(np.abs(g.x[:, 2]) < 0.01)
-    assert g.meta["stats"]["coverage"] > 0.85
+    # each particle spans the plate's thickness exactly; the dimples between the tangent
+    # points near its faces leave some of the plate uncovered
+    rot = g.rotation_matrices()
+    thick = np.sqrt(np.einsum("nij,nj,nkj->nik", rot, g.radii**2, rot)[:, 2, 2])
+    assert np.allclose(np.abs(g.x[:, 2]) + thick, 0.01, atol=1e-9)
+    assert g.meta["stats"]["coverage_interior"] > 0.85 and g.meta["stats"]["outside"] < 0.01
 
 
 def test_two_touching_boxes_are_one_body_and_separated_boxes_two():

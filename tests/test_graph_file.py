@@ -24,9 +24,10 @@ def saved(graph, tmp_path):
 
 def test_round_trip_is_exact(graph, saved):
     back = ParticleGraph.load(saved)
-    for name in GRAPH_ARRAYS:
+    for name in GRAPH_ARRAYS + ("normal",):
         a, b = getattr(graph, name), getattr(back, name)
         assert a.dtype == b.dtype and np.array_equal(a, b), name
+    assert np.any(graph.normal != 0.0)  # the torus's surface cells carry their face normals
     assert back.meta == json.loads(json.dumps(graph.meta))
     assert back.meta["settings"]["num_candidate_centers"] == 200
     assert back.meta["version"] and "coverage" in back.meta["stats"]
@@ -34,7 +35,8 @@ def test_round_trip_is_exact(graph, saved):
 
 def test_file_holds_the_documented_arrays(saved):
     with np.load(saved, allow_pickle=False) as data:
-        assert set(data.files) == set(GRAPH_ARRAYS) | {"meta"}
+        assert set(data.files) == set(GRAPH_ARRAYS) | {"meta", "normal"}
+        assert data["normal"].shape == data["x"].shape and data["normal"].dtype == np.float64
         n = data["x"].shape[0]
         assert data["x"].shape == (n, 3) and data["q"].shape == (n, 4) and data["radii"].shape == (n, 3)
         assert data["m"].shape == (n,) and data["nbr_ptr"].shape == (n + 1,) and data["body"].shape == (n,)
@@ -79,6 +81,9 @@ def test_inconsistent_contents(graph, saved):
         "negative radius": {"radii": -graph.radii},
         "float indices": {"nbr_idx": graph.nbr_idx.astype(float)},
         "meta not json object": {"meta": np.array("[1, 2]")},
+        "normal not unit": {"normal": np.where(np.arange(n)[:, None] == 3, 0.5, graph.normal)},
+        "normal wrong shape": {"normal": graph.normal[:, :2]},
+        "normal nan": {"normal": np.where(np.arange(n)[:, None] == 2, np.nan, graph.normal)},
     }
     raw = saved.read_bytes()
     for label, change in bad_cases.items():
@@ -95,3 +100,10 @@ def test_save_needs_npz_suffix(graph, tmp_path):
     with pytest.raises(InputError, match=".npz"):
         graph.save(tmp_path / "g.bin")
     assert not (tmp_path / "g.bin").exists()
+
+
+def test_older_file_without_normals_loads_with_none(graph, saved):
+    _rewrite(saved, normal=None)
+    back = ParticleGraph.load(saved)
+    assert back.normal.shape == (graph.particle_count, 3) and not back.normal.any()
+    assert np.array_equal(back.x, graph.x)

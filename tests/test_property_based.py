@@ -7,7 +7,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 from solver_graphs import graph_from_points, random_rotations
 
 from opd_core.errors import OPDError
@@ -48,9 +48,17 @@ def meshes(draw):
     return pts, faces
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: the suite gives the same answer on every run (the examples are still varied);
+# failures found by random runs stay as explicit examples
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(mesh=meshes(), max_radius=maybe_param, candidates=maybe_param, dist=maybe_param,
        neighbours=maybe_param, density=maybe_param)
+@example(  # a max_radius whose cube underflows to 0 (it divided by zero)
+    mesh=(np.array([[0.12573022, -0.13210486, 0.64042265], [0.10490012, -0.53566937, 0.36159505],
+                    [1.30400005, 0.94708096, -0.70373524], [-1.26542147, -0.62327446, 0.04132598]]),
+          np.array([[0, 2, 3], [1, 2, 3], [1, 0, 3], [1, 0, 2]], dtype=np.int32)),
+    max_radius=4.737697846371443e-154, candidates=None, dist=None, neighbours=None, density=None,
+)
 def test_generator_gives_a_graph_or_an_opderror(mesh, max_radius, candidates, dist, neighbours, density):
     from opd_core.generator import GeneratorSettings, generate_graph
 
@@ -83,7 +91,7 @@ def small_graphs(draw):
     return graph_from_points(pts, spacing / 2, radii=aspect * spacing / 2, q=random_rotations(n, 1), reach=2.0)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(graph=small_graphs(), stiffness=finite_or_not, damping=finite_or_not, bounce=finite_or_not,
        substeps=st.integers(-1, 8), iterations=st.integers(0, 4), fps=finite_or_not,
        ground=st.booleans(), speed=st.floats(-60, 60))

@@ -192,9 +192,18 @@ def test_unconverged_reference_is_reported(tmp_path):
     # recommend nothing, instead of ranking meaningless errors.
     settings = ReportSettings(frames=4, max_substeps=1, max_iterations=1, repeats=1, workers=1,
                               tolerance_pct=1e-9)
-    result = run_report(_small_scene(), tmp_path, settings)
+    said = []
+    result = run_report(_small_scene(), tmp_path, settings, progress=said.append)
     assert not result.converged and result.recommendation is None
     assert "NOT converged" in format_table(result)
+    # it made the reference finer twice before it gave up: each time the check became the
+    # reference and a run twice as fine its check
+    from opd_core.report.run import REFERENCE_REFINEMENTS
+
+    first = int(said[0].split()[1].split("s")[0])  # "reference 64s×1i and check ..."
+    assert result.reference["substeps"] == first * 2**REFERENCE_REFINEMENTS
+    assert sum(m.startswith("refining") for m in said) == REFERENCE_REFINEMENTS
+    assert result.reference["check_label"] == f"{2 * result.reference['substeps']}s×1i"
 
 
 def test_dask_cluster_gives_the_same_errors(small_report, tmp_path):

@@ -250,7 +250,8 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
                         sim.grid_starts, sim.grid_order, sim.grid_mask, model.body_s,
                         model.self_collision_s, sim.active, model.nbr_ptr_s, model.nbr_idx_s,
                         model.x_rest_s, model.inv_m_s, sim.h, sim.contact_margin, 4, SELF_EXCLUSION,
-                        sim.self_j, sim.self_count, False, True, sim.cand_j, sim.cand_n, sim.cand_h,
+                        sim.self_j, sim.self_count, False, True, sim.face_n,
+                        model.uses_face_normals, sim.cand_j, sim.cand_n, sim.cand_h,
                         sim.cand_gap, sim.cand_count, sim.overflow)
         want = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
                 for i in range(model.particle_count)]
@@ -537,3 +538,47 @@ def test_a_rigid_box_resting_on_a_soft_box_does_not_gain_energy():
         if substeps >= 48:  # (at 12 it creeps sideways and slides off after ~0.7 s)
             top_z = state.x[model.object_slice(1), 2].mean()
             assert top_z > 0.3, (substeps, top_z)  # it rests on the soft box
+
+
+# --------------------------------------------------------------------------- flat faces
+def _generated_box(size, centre, count):
+    from opd_core.generator import GeneratorSettings, generate_graph
+    from test_generator_common import box as box_mesh
+
+    v, f = box_mesh(size, centre)
+    return generate_graph(v, f, GeneratorSettings(num_candidate_centers=count, seed=0))
+
+
+@pytest.fixture(scope="module")
+def flat_boxes():
+    """A rigid 15 cm box 30 cm above a rigid 30 × 30 × 15 cm one resting on the ground, 2 cm
+    off-centre (the gallery's time-step scene with a rigid lander)."""
+    lander = _generated_box((0.3, 0.3, 0.15), (0.0, 0.0, 0.075), 64)
+    dropper = _generated_box((0.15, 0.15, 0.15), (0.02, 0.0, 0.525), 27)
+    return lander, dropper
+
+
+@pytest.mark.parametrize("substeps", [200, 240, 256])
+def test_box_dropped_flat_on_a_box_lands_flat_at_any_step(flat_boxes, substeps):
+    """Two flat faces must close together. With face normals used only within 15° (to 35°) of
+    the Minkowski normal, the pairs of particles offset further across the faces measured larger
+    gaps: at 240 substeps per frame four contacts off to one side closed alone, gave the box
+    8 rad/s of spin and it tumbled off the other box (at 200 and 256 it landed flat). It lands
+    flat at every step count and rests on top, within 1 mm and 1°."""
+    settings = SolverSettings(fps=100.0 / 3.0, substeps=substeps, iterations=1)
+    model = Model.build(list(flat_boxes), Material(stiffness=1.0), settings, ground=Ground())
+    state = State.rest(model)
+    sim = Simulator(model, settings)
+    top = model.object_slice(1)
+    for f in range(16):
+        sim.step(state, f)
+    rest = flat_boxes[1].x
+    centre = state.x[top].mean(0)
+    # (its faces meet: the bottom at the other's top, 30 cm below where it started)
+    drop = centre - rest.mean(0)
+    assert np.abs(drop - [0.0, 0.0, -0.3]).max() < 1e-3, drop
+    # no tilt: the box's particles keep their rest offsets up to a turn about z
+    r = state.x[top] - centre
+    r0 = rest - rest.mean(0)
+    assert np.abs(r[:, 2] - r0[:, 2]).max() < np.sin(np.radians(1.0)) * 0.15
+    assert np.abs(state.omega[top]).max() < 0.05 and np.abs(state.v[top]).max() < 0.05

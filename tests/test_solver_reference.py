@@ -68,6 +68,13 @@ def _scenes():
                             rigid_box.__class__(**{**rigid_box.__dict__, "x": rigid_box.x - [0.03, 0, 0.12]})],
                            [Material(stiffness=1.0, static_friction=0.4, dynamic_friction=0.3), Material(stiffness=1.0, bounce=0.3)],
                            Ground(static_friction=0.5, dynamic_friction=0.4), None),
+        "face normals, soft+rigid on rigid": (
+            [G.with_face_normals(G.moved(soft_box, (0.0, 0.0, 0.25))),
+             G.with_face_normals(rigid_box.__class__(**{**rigid_box.__dict__, "x": rigid_box.x - [0, 0, 0.3]})),
+             G.with_face_normals(rigid_box.__class__(**{**rigid_box.__dict__, "x": rigid_box.x - [0.03, 0, 0.12]}))],
+            [Material(stiffness=0.2), Material(stiffness=1.0, static_friction=0.4, dynamic_friction=0.3),
+             Material(stiffness=1.0, bounce=0.3)],
+            Ground(static_friction=0.5, dynamic_friction=0.4), None),
     }
 
 
@@ -95,3 +102,4 @@ def test_numba_step_matches_numpy_reference(name):
             scale = max(1.0, float(np.abs(want).max()))
             assert np.abs(got_s - want).max() < tol * scale, name
     assert model.stages()["ground"] == (ground is not None)
+    assert model.stages()["face_normals"] == name.startswith("face normals")

@@ -67,7 +67,7 @@ def run_bench(graph, steps=300, dt=0.00333, substeps=1, iterations=1, stiffness=
     settings = SolverSettings(fps=1.0 / dt, substeps=substeps, iterations=iterations)
     lift = 0.5 - float(support_z(graph.x, graph.q, graph.radii).min())
     dropped = ParticleGraph(graph.x + [0.0, 0.0, lift], graph.q, graph.radii, graph.m,
-                            graph.nbr_ptr, graph.nbr_idx, graph.body, graph.meta)
+                            graph.nbr_ptr, graph.nbr_idx, graph.body, graph.meta, graph.normal)
     model = Model.build([dropped], Material(stiffness=stiffness, self_collision=self_collision),
                         settings, ground=Ground(0.0))
     sim = Simulator(model, settings)

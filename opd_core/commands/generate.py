@@ -30,7 +30,8 @@ def format_summary(graph) -> str:
         f"edges: {s['edges']}",
         f"degree: {s['degree_min']}..{s['degree_max']} (mean {s['degree_mean']:.2f})",
         f"components: {s['components']}",
-        f"coverage: {100 * s['coverage']:.1f}% of the solid inside the ellipsoids, "
+        f"coverage: {100 * s['coverage']:.1f}% of the solid inside the ellipsoids "
+        f"({100 * s.get('coverage_interior', s['coverage']):.1f}% half a spacing in), "
         f"{100 * s['outside']:.1f}% of the ellipsoid volume outside the mesh",
         f"settings: max_radius {r['max_radius']:.4g} m, max_distance_neighbors "
         f"{r['max_distance_neighbors']:.4g} m, max_num_neighbors {r['max_num_neighbors']}, "

@@ -2,6 +2,11 @@
 
 - ``coverage``: the fraction of the solid (interior points, plus surface points of open
   sheets) that lies inside at least one ellipsoid. 1.0 = no gaps.
+- ``coverage_interior``: the same for the points at least half a spacing inside the closed
+  surface (in a solid thinner than that, a plate, the inner half of its thickness). The surface cells' ellipsoids are flattened onto the surface
+  (:func:`.ellipsoids.tangent_to_surface`): they touch each face but leave shallow dimples
+  between their tangent points, within about a quarter spacing of it, so ``coverage`` is
+  lower than ``coverage_interior``.
 - ``outside``: the fraction of the volume of the volume particles' ellipsoids (counted with
   overlap) that lies outside the mesh. 0.0 = nothing sticks out.
 
@@ -46,8 +51,10 @@ def inside_any_ellipsoid(points: np.ndarray, x: np.ndarray, rot: np.ndarray,
 
 def coverage_stats(solid_points: np.ndarray, x: np.ndarray, rot: np.ndarray, radii: np.ndarray,
                    volume_particles: np.ndarray, inside: Callable[[np.ndarray], np.ndarray],
-                   seed: int) -> dict[str, float]:
-    """``coverage`` and ``outside`` (see module docstring), in the generator's frame.
+                   seed: int, surface: np.ndarray | None = None,
+                   depth: float = 0.0) -> dict[str, float]:
+    """``coverage``, ``coverage_interior`` and ``outside`` (see module docstring), in the
+    generator's frame.
 
     Parameters
     ----------
@@ -58,12 +65,24 @@ def coverage_stats(solid_points: np.ndarray, x: np.ndarray, rot: np.ndarray, rad
     inside : callable
         (Q, 3) → (Q,) bool, the mesh's inside test.
     seed : int
+    surface : (S, 3) float64, optional
+        Points on the closed surface; without them ``coverage_interior`` = ``coverage``.
+    depth : float
+        How far inside ``coverage_interior`` starts (half a spacing).
     """
     rng = np.random.default_rng([seed, 7])
-    out = {"coverage": float("nan"), "outside": 0.0}
+    out = {"coverage": float("nan"), "coverage_interior": float("nan"), "outside": 0.0}
     if solid_points.shape[0]:
         pick = rng.choice(solid_points.shape[0], size=min(PROBES, solid_points.shape[0]), replace=False)
-        out["coverage"] = float(inside_any_ellipsoid(solid_points[np.sort(pick)], x, rot, radii).mean())
+        probes = solid_points[np.sort(pick)]
+        covered = inside_any_ellipsoid(probes, x, rot, radii)
+        out["coverage"] = float(covered.mean())
+        deep = np.ones(probes.shape[0], bool)
+        if surface is not None and surface.shape[0]:
+            dist = cKDTree(surface).query(probes, workers=-1)[0]
+            # a solid thinner than a spacing (a plate): its inner half
+            deep = dist >= min(depth, 0.5 * float(dist.max()))
+        out["coverage_interior"] = float(covered[deep].mean()) if deep.any() else out["coverage"]
     vp = np.flatnonzero(volume_particles)
     if vp.size:
         vol = radii[vp].prod(axis=1)

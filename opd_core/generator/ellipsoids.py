@@ -6,6 +6,13 @@ eq. 9). Each particle's cell (the dense samples nearest to it) is clipped by the
 cell in a thin part is flat and so is its ellipsoid: radii = √(5 λ) for the eigenvalues λ of
 the cell's covariance (times :data:`COVER_SCALE`), orientation = its eigenvectors (a
 right-handed frame).
+
+Moment matching makes a cell's ellipsoid reach past the cell (a cube cell of half-width a gets
+semi-axes 1.37 a), so the cells along the mesh surface poke through it by different amounts:
+a flat face becomes a bumpy layer of ellipsoids, a box lands on its lowest bump and tips, and
+contact normals between two bodies tilt. :func:`tangent_to_surface` therefore flattens each
+surface cell's ellipsoid along the surface normal until it no longer crosses the tangent plane
+of any surface point the cell owns: a flat face's ellipsoids all touch its plane.
 """
 
 from __future__ import annotations
@@ -90,6 +97,149 @@ def fit_ellipsoids(cov: np.ndarray, max_radius: float, min_ratio: float = MIN_AX
     det = np.linalg.det(vec)
     vec[det < 0, :, 2] *= -1.0
     return radii, vec
+
+
+#: Sweeps over each particle's surface points in :func:`tangent_to_surface` (a flattening
+#: along one normal can push the ellipsoid a little past another's plane; three sweeps leave
+#: less than 1e-3 of the overshoot).
+TANGENT_SWEEPS = 3
+#: Largest factor by which a surface cell's reach grows towards the surface (a cell that
+#: owns only a sliver of it is not stretched across the gap).
+MAX_GROWTH = 1.5
+
+
+def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points: np.ndarray,
+                       normals: np.ndarray, owner: np.ndarray,
+                       min_ratio: float = MIN_AXIS_RATIO) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flatten ellipsoids so that none crosses the tangent planes of the surface points it owns.
+
+    An ellipsoid with shape matrix A = R diag(r²) Rᵀ reaches h(n) = √(nᵀ A n) along a unit
+    direction n. Owning surface point p with outward normal n at distance o = n·(p − x) from
+    the centre, it must have h(n) <= o; and a cell short of the surface everywhere grows out to
+    the plane with the least room (by at most :data:`MAX_GROWTH`). Either way the ellipsoid is
+    scaled along n by
+    α = (h + o) / (2 h) about its inner extreme x − h n (an affine map, so it stays an
+    ellipsoid: A ← S A S with S = I + (α − 1) n nᵀ, and the centre moves by (o − h)/2 along
+    n): it then reaches exactly to the plane, keeps the inside it covered, and keeps its width
+    across n, so a flat face's ellipsoids all touch its plane.
+
+    Parameters
+    ----------
+    x : (K, 3) float64
+        Centres.
+    radii : (K, 3) float64
+        Semi-axes, largest first.
+    rot : (K, 3, 3) float64
+        Columns = semi-axis directions.
+    points : (P, 3) float64
+        Surface points.
+    normals : (P, 3) float64
+        Unit normals of the points' faces (either sign: each is turned away from its owner).
+    owner : (P,) int64
+        Particle each point belongs to (its nearest centre), 0..K-1.
+    min_ratio : float
+        Lower clamp of every semi-axis relative to the particle's largest.
+
+    Returns
+    -------
+    x : (K, 3) float64
+        Centres (moved inward where an ellipsoid was flattened).
+    radii : (K, 3) float64
+        Semi-axes, largest first.
+    rot : (K, 3, 3) float64
+        Right-handed rotations.
+    """
+    x = x.copy()
+    shape = np.einsum("kij,kj,klj->kil", rot, radii**2, rot)
+    side = np.where(np.einsum("pi,pi->p", points - x[owner], normals) < 0.0, -1.0, 1.0)
+    n = normals * side[:, None]
+    order = np.argsort(owner, kind="stable")
+    owner_sorted = owner[order]
+    rank = np.empty(owner.shape[0], np.int64)
+    rank[order] = np.arange(owner.shape[0]) - np.searchsorted(owner_sorted, owner_sorted, side="left")
+    by_rank = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)] if owner.size else []
+    eye = np.eye(3)
+    touched = np.zeros(x.shape[0], bool)
+
+    def scale_along(k, nk, h, o):
+        # about the inner extreme x − h n, so that the ellipsoid reaches o along n
+        alpha = 0.5 * (h + o) / h
+        s = eye + (alpha - 1.0)[:, None, None] * nk[:, :, None] * nk[:, None, :]
+        shape[k] = s @ shape[k] @ s
+        x[k] += (0.5 * (o - h))[:, None] * nk
+        touched[k] = True
+
+    def reach(pick):
+        k, nk = owner[pick], n[pick]
+        o = np.einsum("pi,pi->p", points[pick] - x[k], nk)
+        h = np.sqrt(np.maximum(np.einsum("pi,pij,pj->p", nk, shape[k], nk), 0.0))
+        return k, nk, h, o
+
+    def flatten():
+        for _ in range(TANGENT_SWEEPS):
+            # one surface point of each particle at a time: a particle's points are applied in
+            # order, and different particles' points never touch the same matrix
+            for pick in by_rank:
+                k, nk, h, o = reach(pick)
+                over = (h > o) & (o > 0.0)
+                if over.any():
+                    scale_along(k[over], nk[over], h[over], o[over])
+
+    flatten()
+    # cells that fall short of the surface everywhere grow out to their nearest plane (the
+    # one with the least room, o/h), then are flattened again where that made them cross
+    # another: a face's cells all touch it
+    if owner.size:
+        k, nk, h, o = reach(np.arange(owner.size))
+        room = np.where(o > 0.0, o / np.maximum(h, 1e-300), np.inf)
+        best = np.full(x.shape[0], np.inf)
+        np.minimum.at(best, owner, room)
+        first = np.full(x.shape[0], -1, np.int64)
+        hit = np.flatnonzero((room == best[owner]) & np.isfinite(room))
+        first[owner[hit[::-1]]] = hit[::-1]  # (the first such point of each particle)
+        grow = np.flatnonzero((first >= 0) & ~touched & (best > 1.0) & (best < np.inf))
+        if grow.size:
+            pick = first[grow]
+            scale_along(owner[pick], nk[pick], h[pick], np.minimum(o[pick], MAX_GROWTH * h[pick]))
+            flatten()
+    out_r, out_rot = radii.copy(), rot.copy()
+    if touched.any():
+        lam, vec = np.linalg.eigh(shape[touched])  # ascending
+        r = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
+        vec = vec[:, :, ::-1].copy()
+        r = np.maximum(r, np.maximum(min_ratio * r[:, :1], 1e-9 * radii[touched, :1]))
+        vec[np.linalg.det(vec) < 0, :, 2] *= -1.0
+        out_r[touched], out_rot[touched] = r, vec
+    return x, out_r, out_rot
+
+
+#: A surface cell gets a face normal when all its surface points' normals lie within this
+#: angle of their mean (degrees): a cell on a face or a gently curved patch, not on an edge.
+FACE_NORMAL_SPREAD = 30.0
+
+
+def face_normals(x: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                 owner: np.ndarray) -> np.ndarray:
+    """(K, 3) outward unit normal of the surface patch each cell owns, zero where it has none.
+
+    The contact normal between two bodies' ellipsoids tilts wherever the centres are offset
+    along the surface (up to 16° between neighbouring flattened surface cells); the solver
+    leans contact normals towards these mesh normals instead (``opd_core.solver.contacts``).
+    A cell gets one when it owns surface points whose face normals (each turned away from the
+    centre) all lie within :data:`FACE_NORMAL_SPREAD` of their mean; edge and corner cells, and
+    the interior, get zero.
+    """
+    k = x.shape[0]
+    side = np.where(np.einsum("pi,pi->p", points - x[owner], normals) < 0.0, -1.0, 1.0)
+    n = normals * side[:, None]
+    total = np.zeros((k, 3))
+    np.add.at(total, owner, n)
+    length = np.linalg.norm(total, axis=1)
+    mean = np.divide(total, length[:, None], out=np.zeros((k, 3)), where=length[:, None] > 0.0)
+    worst = np.ones(k)
+    np.minimum.at(worst, owner, np.einsum("pi,pi->p", n, mean[owner]))
+    coherent = (length > 0.0) & (worst >= np.cos(np.radians(FACE_NORMAL_SPREAD)))
+    return np.where(coherent[:, None], mean, 0.0)
 
 
 def matrices_to_quaternions(rot: np.ndarray) -> np.ndarray:

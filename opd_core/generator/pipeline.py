@@ -7,7 +7,8 @@
 3. Sample the interior densely on a jittered grid (inside test cached per grid cell,
    :mod:`.inside`) and relax a centroidal Voronoi tessellation (:mod:`.sampling`); the same on
    the sheet faces' surface.
-4. Fit an ellipsoid to each cell (:mod:`.ellipsoids`), order particles along a Morton curve.
+4. Fit an ellipsoid to each cell (:mod:`.ellipsoids`), order particles along a Morton curve;
+   flatten the surface cells' ellipsoids onto the surface and give them its normal.
 5. Edges that stay inside (:mod:`.edges`), bodies and warnings (:mod:`.bodies`), coverage
    (:mod:`.coverage`).
 6. Back to metres; mass = density × ellipsoid volume.
@@ -47,6 +48,9 @@ SHEET_TOLERANCE = 0.5
 #: and folds thinner than about a quarter of the spacing (Suzanne's layered ears) do not cut
 #: a body apart, while gaps between fingers, legs or prongs still do.
 GAP_TOLERANCE = 0.25
+#: Surface points per spacing² of the closed surface for :func:`ellipsoids.tangent_to_surface`
+#: (a surface cell owns about this many; enough that every face a cell touches has points).
+TANGENT_POINTS_PER_AREA = 48
 
 
 class GeneratorWarning(UserWarning):
@@ -69,6 +73,11 @@ def _resolve(settings: GeneratorSettings, volume: float, area_of, scale: float) 
     """Spacing and counts in the normalised frame; ``area_of(d)`` gives the sheet area at d."""
     if settings.num_candidate_centers is None and settings.max_radius is not None:
         d = settings.max_radius / scale / MAX_RADIUS_PER_SPACING
+        if not d**3 > 0.0:  # (so small that its cube is 0 in floating point)
+            raise InputError(
+                f"max_radius = {settings.max_radius:g} m would make more than {MAX_PARTICLES} "
+                f"particles; give a larger max_radius"
+            )
         area = area_of(d)
         n_total = volume / d**3 + area / d**2
         if n_total < 0.5:
@@ -203,6 +212,26 @@ def _place(samples: _Samples, res: ResolvedSettings, rng: np.random.Generator):
     return x[order], radii[order], rot[order], is_volume[order], solid[order]
 
 
+def _tangent(x, radii, rot, is_volume, v, f, res: ResolvedSettings, seed: int):
+    """Volume particles' ellipsoids flattened onto the closed surface ``f`` (see
+    :func:`ellipsoids.tangent_to_surface`) and the surface cells' face normals (N, 3), zero
+    elsewhere (:func:`ellipsoids.face_normals`). The surface points come from their own
+    seeded generator, so the sampling before is the same with or without this step."""
+    vp = np.flatnonzero(is_volume)
+    normal = np.zeros((x.shape[0], 3))
+    if vp.size == 0 or f.shape[0] == 0:
+        return x, radii, rot, normal, np.zeros((0, 3))
+    area, face_normal = sheets.face_areas_normals(v, f)
+    count = int(min(TANGENT_POINTS_PER_AREA * area.sum() / res.spacing**2, 64 * vp.size)) + 1
+    points, face = sampling.surface_samples(v, f, count, np.random.default_rng([seed, 11]))
+    owner = cKDTree(x[vp]).query(points, workers=-1)[1]
+    normal[vp] = ellipsoids.face_normals(x[vp], points, face_normal[face], owner)
+    x, radii, rot = x.copy(), radii.copy(), rot.copy()
+    x[vp], radii[vp], rot[vp] = ellipsoids.tangent_to_surface(x[vp], radii[vp], rot[vp], points,
+                                                              face_normal[face], owner)
+    return x, radii, rot, normal, points
+
+
 def _connect(x, is_volume, res: ResolvedSettings, samples: _Samples):
     """Edges; sheet particles left without a neighbour beside a volume are dropped.
 
@@ -239,7 +268,8 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
     -------
     ParticleGraph
         ``meta`` holds ``settings`` (given), ``resolved`` (used, metres), ``stats`` (counts,
-        ``coverage``, ``outside``, ``seconds``), ``warnings`` and ``version``.
+        ``coverage``, ``coverage_interior``, ``outside``, ``seconds``), ``warnings`` and
+        ``version``. ``normal`` holds the surface cells' face normals.
 
     Raises
     ------
@@ -275,13 +305,17 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
     res = _resolve(settings, volume, area_of, scale)
     samples, res = _sample(field, v, f, sheet_mask, res, rng)
     x, radii, rot, is_volume, solid = _place(samples, res, rng)
+    closed = f[~sheet_mask] if res.n_volume > 0 else f[:0]
+    x, radii, rot, normal, surface = _tangent(x, radii, rot, is_volume, v, closed, res, settings.seed)
     nbr_ptr, nbr_idx, keep, edge_stats = _connect(x, is_volume, res, samples)
     x, radii, rot, is_volume, solid = x[keep], radii[keep], rot[keep], is_volume[keep], solid[keep]
+    normal = normal[keep]
     body = bodies.graph_components(nbr_ptr, nbr_idx)
     x_world = x * scale + origin
     warn = bodies.component_warnings(x_world, body, np.diff(nbr_ptr), solid)
     solid_pts = np.concatenate([samples.dense.points, samples.sheet]) if samples.has_dense else samples.sheet
-    cover = coverage.coverage_stats(solid_pts, x, rot, radii, is_volume, samples.grid.inside, settings.seed)
+    cover = coverage.coverage_stats(solid_pts, x, rot, radii, is_volume, samples.grid.inside, settings.seed,
+                                    surface, 0.5 * res.spacing)
 
     radii_world = radii * scale
     mass = settings.density * ellipsoids.ellipsoid_volumes(radii_world)
@@ -295,6 +329,7 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
         "degree_mean": float(deg.mean()),
         "components": int(body.max()) + 1,
         "coverage": cover["coverage"],
+        "coverage_interior": cover["coverage_interior"],
         "outside": cover["outside"],
         "mesh_volume": float(volume * scale**3),
         "sheet_area": float(face_area[sheet_mask].sum() * scale**2) if res.n_sheet else 0.0,
@@ -321,7 +356,7 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
     }
     graph = ParticleGraph(
         x=x_world, q=ellipsoids.matrices_to_quaternions(rot), radii=radii_world, m=mass,
-        nbr_ptr=nbr_ptr, nbr_idx=nbr_idx, body=body, meta=meta,
+        nbr_ptr=nbr_ptr, nbr_idx=nbr_idx, body=body, meta=meta, normal=normal,
     )
     for message in warn:
         warnings.warn(message, GeneratorWarning, stacklevel=2)

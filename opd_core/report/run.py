@@ -6,8 +6,10 @@
 2. runs the reference (``REFERENCE_FACTOR`` × the finest tested substeps, or more so that it
    resolves the stiffest goal spring, see :func:`.grid.reference_settings`) and a check twice as
    fine; their difference is the reference's own error. If it is above a quarter of the
-   tolerance, the reference has not converged and the report says so instead of ranking errors
-   it cannot resolve;
+   tolerance, the check becomes the reference and a run twice as fine its check (up to
+   ``REFERENCE_REFINEMENTS`` times: at first order each halves the own error); if it still is,
+   the reference has not converged and the report says so instead of ranking errors it
+   cannot resolve;
 3. runs every tested setting (in parallel: local processes or a Dask cluster), each repeated
    ``repeats`` times for its wall time (minimum taken, JIT excluded), and compares its skinned
    vertices with the reference's frame by frame;
@@ -33,10 +35,15 @@ from .. import __version__
 from ..errors import InputError
 from ..validate import positive, positive_int
 from .executor import run_tasks
-from .grid import SolverSetting, equal_cost_groups, reference_settings, sweep_settings
+from .grid import (MAX_REFERENCE_SUBSTEPS, SolverSetting, equal_cost_groups, reference_settings,
+                   sweep_settings)
 from .metrics import combine_bodies, observed_order, pareto_front
 from .plot import write_plot
 from .runner import PreparedScene, prepare_scene, run_setting
+
+
+#: Times an unconverged reference is made twice as fine before the report gives up on it.
+REFERENCE_REFINEMENTS = 2
 
 
 @dataclass(frozen=True)
@@ -113,11 +120,20 @@ def run_report(
         [(prepared, reference, None, 1, True), (prepared, check, None, 1, True)],
         workers=settings.workers, scheduler=settings.scheduler,
     )
-    ref_frames = ref_runs[0].frames
-    ref_self = run_setting_errors(prepared, ref_runs[1].frames, ref_frames)
-    ref_error_pct = ref_self["rms_worst_pct"]
-    converged = bool(np.isfinite(ref_error_pct) and ref_error_pct <= settings.tolerance_pct / 4)
-    say(f"reference's own error {ref_error_pct:.3g} % ({'converged' if converged else 'NOT converged'})")
+    ref_frames, check_frames = ref_runs[0].frames, ref_runs[1].frames
+    for refinement in range(REFERENCE_REFINEMENTS + 1):
+        ref_self = run_setting_errors(prepared, check_frames, ref_frames)
+        ref_error_pct = ref_self["rms_worst_pct"]
+        converged = bool(np.isfinite(ref_error_pct) and ref_error_pct <= settings.tolerance_pct / 4)
+        say(f"reference's own error {ref_error_pct:.3g} % ({'converged' if converged else 'NOT converged'})")
+        if converged or refinement == REFERENCE_REFINEMENTS or check.substeps * 2 > MAX_REFERENCE_SUBSTEPS:
+            break
+        # the check becomes the reference, checked by a run twice as fine again
+        reference, check = check, SolverSetting(check.substeps * 2, check.iterations)
+        say(f"refining: reference {reference.label} and check {check.label}")
+        ref_frames = check_frames
+        check_frames = run_tasks(run_setting, [(prepared, check, None, 1, True)],
+                                 workers=settings.workers, scheduler=settings.scheduler)[0].frames
 
     def done(k: int, res: Any) -> None:
         say(f"  {tested[k].label}: {res.seconds:.3g} s, worst RMS {res.errors['rms_worst_pct']:.3g} %")

@@ -57,7 +57,8 @@ Design, in one paragraph each (details in the module docstrings):
   the centripetal term of its body's rotation (:func:`.integrate.predict`), so a free spin
   keeps its angular momentum (a linear prediction lost 11 % in 0.63 s).
 - *Contacts of particles*: ground half-space with the ellipsoid support distance; spatial
-  hash + Minkowski sum normal for particle pairs, speculative between bodies (no tunnelling),
+  hash + Minkowski sum normal for particle pairs, leaned towards the mesh's face normals
+  between bodies (flat faces meet flat), speculative between bodies (no tunnelling),
   Coulomb friction at position level (:mod:`.contacts`); an overlap already there at the
   substep's start is pushed out at a rate, not at once. Velocity passes after the position
   solve (Müller et al. 2020): ground contacts leave with v_n = e·|ṽ_n| (0 when resting), so the

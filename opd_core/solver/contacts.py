@@ -18,6 +18,21 @@ kept apart by their clusters, and a contact between them would only fight the sh
   along n is n·d − H(n). Unlike "radius along the centre line", this sees two flat ellipsoids
   that meet off-axis. Both sides of a pair compute it in the same (lower index first) order and
   get the same bits.
+- Surface normals between bodies: two bodies' surfaces are layers of ellipsoids, and the
+  Minkowski normal between two surface particles tilts with their offset along the surface
+  (about 16° between neighbouring cells of two flat faces), so flat faces resting or sliding on
+  each other would push each other sideways. Particles on a face of their mesh carry its
+  normal (:attr:`ParticleGraph.normal`, rotated with the particle); between bodies the contact
+  normal leans towards the face normal that best agrees with the Minkowski one — fully within
+  ``FACE_COS_FULL`` (20°), not at all beyond ``FACE_COS_NONE`` (40°), linearly in the cosine
+  between — and the gap is measured along the normal used (n·d − H(n), continuous in the
+  positions). Two flat faces then meet along their common normal, and at the same gap for
+  every pair of their particles that overlaps across the face: they close in the same
+  substep. (With the face normal only within 15° and up to 35°, the pairs offset further
+  measured gaps up to 2 mm larger; a box dropped flat onto another at 240 substeps per frame
+  closed four contacts off to one side first, took 8 rad/s of spin from them and tumbled
+  off.) Edges,
+  corners and interiors keep the Minkowski normal.
 - Speculative contacts between bodies: a pair is kept when its gap at x is below the relative
   motion of the substep, and the constraint n·(p_i − p_j) ≥ H(n) with n fixed at x is enforced
   on the predicted positions: two particles cannot pass through each other within a substep,
@@ -328,6 +343,51 @@ def ellipsoid_normal(shape, a, b, dx, dy, dz, iterations):
     return nx, ny, nz
 
 
+#: Cosines of the angle between the Minkowski normal and a face normal within which the face
+#: normal is used fully (20°), beyond which not at all (40°); see the module docstring. Wider
+#: (25°/45°, 30°/50°) lets faces lean on particles further across them and made the stack
+#: example chaotic (its reference 4–6 % from one twice as fine); 15°/35° measured gaps up to
+#: 2 mm too large between pairs offset across two flat faces (see the module docstring).
+FACE_COS_FULL = math.cos(math.radians(20.0))
+FACE_COS_NONE = math.cos(math.radians(40.0))
+
+
+@kernel
+def face_blend(face_n, a, b, nx, ny, nz):
+    """The contact normal (a → b) between two bodies' particles: the Minkowski normal n leaned
+    towards the face normal (a's, minus b's, or their mean) that agrees best with it."""
+    ax, ay, az = face_n[a, 0], face_n[a, 1], face_n[a, 2]
+    bx, by, bz = -face_n[b, 0], -face_n[b, 1], -face_n[b, 2]
+    has_a = ax * ax + ay * ay + az * az > 0.0
+    has_b = bx * bx + by * by + bz * bz > 0.0
+    best = -2.0
+    sx, sy, sz = 0.0, 0.0, 0.0
+    if has_a:
+        c = nx * ax + ny * ay + nz * az
+        if c > best:
+            best, sx, sy, sz = c, ax, ay, az
+    if has_b:
+        c = nx * bx + ny * by + nz * bz
+        if c > best:
+            best, sx, sy, sz = c, bx, by, bz
+    if has_a and has_b:
+        mx, my, mz = ax + bx, ay + by, az + bz
+        ml = math.sqrt(mx * mx + my * my + mz * mz)
+        if ml > 1.0:  # (the two faces within 120° of facing each other: a mean exists)
+            mx, my, mz = mx / ml, my / ml, mz / ml
+            c = nx * mx + ny * my + nz * mz
+            if c > best:
+                best, sx, sy, sz = c, mx, my, mz
+    if not best > FACE_COS_NONE:
+        return nx, ny, nz
+    beta = min(1.0, (best - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE))
+    kx = (1.0 - beta) * nx + beta * sx
+    ky = (1.0 - beta) * ny + beta * sy
+    kz = (1.0 - beta) * nz + beta * sz
+    kl = math.sqrt(kx * kx + ky * ky + kz * kz)
+    return kx / kl, ky / kl, kz / kl
+
+
 @parallel_kernel
 def mirrored_candidates(cand_j, cand_count, keep):
     """keep[i, c]: whether particle i's candidate c (particle j) also lists i. The narrow phase
@@ -379,12 +439,14 @@ def _rest_excluded(i, j, bound, nbr_ptr, nbr_idx, x_rest, self_exclusion):
 
 
 @kernel
-def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations):
+def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations, face_n,
+                  use_faces):
     """Speculative test of the pair (i, j): (accepted, normal from j to i, summed supports H,
     gap).
 
-    Accepted when the gap along the Minkowski normal is within ``margin`` plus, between
-    bodies, the substep's approach."""
+    Accepted when the gap along the contact normal (Minkowski, between bodies leaned towards
+    the faces' normals when ``use_faces``) is within ``margin`` plus, between bodies, the
+    substep's approach."""
     a = j
     b = i
     if i < j:
@@ -406,6 +468,8 @@ def _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin, normal_iterations
     if not (dx * dx + dy * dy + dz * dz <= reach * reach):
         return False, 0.0, 0.0, 0.0, 0.0, 0.0
     nx, ny, nz = ellipsoid_normal(shape, a, b, dx, dy, dz, normal_iterations)
+    if use_faces and not same:
+        nx, ny, nz = face_blend(face_n, a, b, nx, ny, nz)
     hs = support(shape, a, nx, ny, nz) + support(shape, b, nx, ny, nz)
     gap = nx * dx + ny * dy + nz * dz - hs
     approach = 0.0
@@ -447,8 +511,8 @@ def _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j, cand_n, cand_h, cand_g
 @kernel
 def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                        nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                       self_j, self_count, use_lists, scan_grid, cand_j, cand_n, cand_h,
-                       cand_gap, cand_count, overflow):
+                       self_j, self_count, use_lists, scan_grid, face_n, use_faces, cand_j, cand_n,
+                       cand_h, cand_gap, cand_count, overflow):
     """Candidates of particle i (the body of :func:`find_contacts`)."""
     count = 0
     lost = 0
@@ -482,7 +546,8 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
                                       self_exclusion):
                         continue
                 ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s,
-                                                        h, margin, normal_iterations)
+                                                        h, margin, normal_iterations, face_n,
+                                                        use_faces)
                 if ok:
                     count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j,
                                         cand_n, cand_h, cand_gap)
@@ -490,7 +555,7 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
         for c in range(self_count[i]):
             j = np.int64(self_j[i, c])
             ok, nx, ny, nz, hs, gap = _narrow_phase(i, j, x, v, shape, bound, body_s, h, margin,
-                                                    normal_iterations)
+                                                    normal_iterations, face_n, use_faces)
             if ok:
                 count, lost = _keep(i, count, lost, j, nx, ny, nz, hs, gap, cand_j, cand_n,
                                     cand_h, cand_gap)
@@ -519,11 +584,13 @@ def _particle_contacts(i, x, v, shape, bound, cells, keys, starts, order, mask, 
 @parallel_kernel
 def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, self_s, active,
                   nbr_ptr, nbr_idx, x_rest, inv_m, h, margin, normal_iterations, self_exclusion,
-                  self_j, self_count, use_lists, scan_grid, cand_j, cand_n, cand_h, cand_gap,
-                  cand_count, overflow):
+                  self_j, self_count, use_lists, scan_grid, face_n, use_faces, cand_j, cand_n,
+                  cand_h, cand_gap, cand_count, overflow):
     """Speculative contact candidates of every particle (both sides of each pair): from the
     hash grid (``scan_grid``) and, with ``use_lists``, the self-contact pairs from the lists of
-    :func:`self_pair_lists` instead of the grid's same-body entries. A particle keeps its
+    :func:`self_pair_lists` instead of the grid's same-body entries; with ``use_faces`` the
+    normals between bodies lean towards the (N, 3) world face normals ``face_n`` (zero rows:
+    none; see :func:`face_blend`). A particle keeps its
     ``contact_capacity`` deepest candidates (smallest gap, then lowest index: whatever the
     order they are found in) and counts the others as dropped."""
     n = x.shape[0]
@@ -531,7 +598,8 @@ def find_contacts(x, v, shape, bound, cells, keys, starts, order, mask, body_s, 
         _particle_contacts(np.int64(i), x, v, shape, bound, cells, keys, starts, order, mask, body_s,
                            self_s, active, nbr_ptr, nbr_idx, x_rest, inv_m, h, margin,
                            normal_iterations, self_exclusion, self_j, self_count, use_lists,
-                           scan_grid, cand_j, cand_n, cand_h, cand_gap, cand_count, overflow)
+                           scan_grid, face_n, use_faces, cand_j, cand_n, cand_h, cand_gap,
+                           cand_count, overflow)
 
 
 @parallel_kernel

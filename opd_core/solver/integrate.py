@@ -8,7 +8,8 @@ from __future__ import annotations
 import math
 
 from ..jit import checked_kernel, kernel, parallel_kernel, prange
-from .linalg import add_particle_momentum, angular_velocity_from, quat_rotate_exact, shape_matrix, solve_sym3
+from .linalg import (add_particle_momentum, angular_velocity_from, quat_rotate_exact, quat_to_mat,
+                     shape_matrix, solve_sym3)
 
 
 @parallel_kernel
@@ -102,6 +103,18 @@ def shape_matrices(q, radii, out):
         out[i, 3] = m11
         out[i, 4] = m12
         out[i, 5] = m22
+
+
+@parallel_kernel
+def face_normals(q, local, out):
+    """out[i] = rot(q_i) local[i]: the particles' surface normals in world space (zero rows
+    stay zero)."""
+    for i in prange(q.shape[0]):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+        a, b, c = local[i, 0], local[i, 1], local[i, 2]
+        out[i, 0] = r00 * a + r01 * b + r02 * c
+        out[i, 1] = r10 * a + r11 * b + r12 * c
+        out[i, 2] = r20 * a + r21 * b + r22 * c
 
 
 @parallel_kernel

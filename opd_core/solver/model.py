@@ -156,6 +156,7 @@ class Model:
         q = np.concatenate([g.q for g in graphs])[perm]
         radii = np.concatenate([g.radii for g in graphs])[perm]
         m = np.concatenate([g.m for g in graphs])[perm]
+        normal = np.concatenate([g.normal for g in graphs])[perm]
         body = body_in[perm]
         obj = self.object_of_particle[perm]
         # neighbours, remapped and sorted per row
@@ -171,6 +172,11 @@ class Model:
         order = np.lexsort((idx, rows))
         idx = idx[order]
         self.x_rest_s, self.q_rest_s, self.radii_s, self.m_s = x, q, radii, m
+        # the graphs' surface normals in each particle's own frame (rotated with it); zero for
+        # particles that are not on a face of their mesh
+        from ..quaternion import quat_to_matrix_np
+
+        self.face_normal_s = np.ascontiguousarray(np.einsum("nji,nj->ni", quat_to_matrix_np(q), normal))
         self.body_s, self.object_s = body, obj
         self.nbr_ptr_s, self.nbr_idx_s = ptr, idx
 
@@ -255,6 +261,8 @@ class Model:
         self.uses_inter_body = self.body_count > 1
         self.uses_self_collision = bool(np.any(self.self_collision_s))
         self.uses_pairs = self.uses_inter_body or self.uses_self_collision
+        # contacts between bodies lean towards the surfaces' normals (contacts._narrow_phase)
+        self.uses_face_normals = self.uses_inter_body and bool(np.any(normal != 0.0))
         # the goal springs are damped (settings.GOAL_DAMPING_RATIO) even at damping 0
         self.uses_damping = bool(np.any((self.body_damping[soft_bodies] > 0.0)
                                         | (self.body_stiffness[soft_bodies] > 0.0)))
@@ -311,6 +319,7 @@ class Model:
             "ground": self.uses_ground,
             "colliders": self.uses_colliders,
             "inter_body_contacts": self.uses_inter_body,
+            "face_normals": self.uses_face_normals,
             "self_contacts": self.uses_self_collision,
             "friction": self.uses_friction,
             "damping": self.uses_damping,

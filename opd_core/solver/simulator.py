@@ -173,6 +173,8 @@ class Simulator:
         if model.uses_pairs:
             cap = s.contact_capacity
             self.cand_j = np.zeros((n, cap), dtype=np.int64)
+            # the particles' face normals in world space (contacts.face_blend); one row when unused
+            self.face_n = z((n if model.uses_face_normals else 1, 3))
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
             self.cand_gap = z((n, cap))
@@ -349,6 +351,8 @@ class Simulator:
         contacts = model.uses_ground or model.uses_pairs or model.uses_colliders
         if contacts or self.uses_damping or model.uses_soft:
             I.shape_matrices(q, model.radii_s, self.shape)
+        if model.uses_face_normals:
+            I.face_normals(q, model.face_normal_s, self.face_n)
         self._body_spin()
         if model.uses_rigid_contacts:
             self.x0[:] = x
@@ -665,7 +669,8 @@ class Simulator:
                         self.grid_starts, self.grid_order, self.grid_mask, model.body_s,
                         model.self_collision_s, active, model.nbr_ptr_s, model.nbr_idx_s,
                         model.x_rest_s, model.inv_m_s, h, self.contact_margin, 4, SELF_EXCLUSION,
-                        self.self_j, self.self_count, lists, scan, self.cand_j,
+                        self.self_j, self.self_count, lists, scan, self.face_n,
+                        model.uses_face_normals, self.cand_j,
                         self.cand_n, self.cand_h, self.cand_gap, self.cand_count, self.overflow)
         lost = int(self.overflow.sum())
         if lost:  # a full table dropped pairs: keep only the ones both sides list
