@@ -62,25 +62,22 @@ def contact_normal(ma, mb, d, iterations=4):
 
 
 def face_blend(n, face_a, face_b):
-    """The Minkowski normal n (a → b) leaned towards the face normal that agrees best with it:
-    a's, minus b's, or their normalized mean (the first best in that order)."""
+    """The Minkowski normal n (a → b) leaned towards a's face normal and minus b's, each
+    weighted by its agreement with n (1 within 20°, 0 beyond 40°, linear in the cosine), by
+    the larger weight."""
     from opd_core.solver.contacts import FACE_COS_FULL, FACE_COS_NONE
 
-    options = []
-    if face_a @ face_a > 0:
-        options.append(face_a)
-    if face_b @ face_b > 0:
-        options.append(-face_b)
-    if len(options) == 2 and np.linalg.norm(options[0] + options[1]) > 1.0:
-        options.append((options[0] + options[1]) / np.linalg.norm(options[0] + options[1]))
-    if not options:
+    def weight(f):
+        if not f @ f > 0:
+            return 0.0
+        return min(1.0, max(0.0, (n @ f - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE)))
+
+    wa, wb = weight(face_a), weight(-face_b)
+    beta = max(wa, wb)
+    if beta == 0.0:
         return n
-    cos = [n @ o for o in options]
-    k = int(np.argmax(cos))
-    if not cos[k] > FACE_COS_NONE:
-        return n
-    beta = min(1.0, (cos[k] - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE))
-    blended = (1 - beta) * n + beta * options[k]
+    s = wa * face_a - wb * face_b
+    blended = (1 - beta) * n + beta * s / np.linalg.norm(s)
     return blended / np.linalg.norm(blended)
 
 

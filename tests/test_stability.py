@@ -286,7 +286,8 @@ def test_millimetre_and_kilometre_scenes_behave_alike():
     finals = []
     for s in (1e-3, 1.0, 1e3):
         g = box(3, 2, 2, 0.1, origin=(0, 0, 0.3))
-        g = ParticleGraph(g.x * s, g.q, g.radii * s, g.m * s**3, g.nbr_ptr, g.nbr_idx, g.body, g.meta)
+        g = ParticleGraph(g.x * s, g.q, g.radii * s, g.m * s**3, g.nbr_ptr, g.nbr_idx, g.body, g.meta,
+                          g.normal)
         settings = SolverSettings(fps=24.0 / np.sqrt(s))
         run = Run([g], [Material(stiffness=0.3, damping=0.0)], settings, Ground(),
                   velocity=[[0.5 * np.sqrt(s), 0, 0]],

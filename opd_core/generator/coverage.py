@@ -3,7 +3,8 @@
 - ``coverage``: the fraction of the solid (interior points, plus surface points of open
   sheets) that lies inside at least one ellipsoid. 1.0 = no gaps.
 - ``coverage_interior``: the same for the points at least half a spacing inside the closed
-  surface (in a solid thinner than that, a plate, the inner half of its thickness). The surface cells' ellipsoids are flattened onto the surface
+  surface (if no point of the solid is that deep, a plate, the points deeper than half the
+  deepest one). The surface cells' ellipsoids are flattened onto the surface
   (:func:`.ellipsoids.tangent_to_surface`): they touch each face but leave shallow dimples
   between their tangent points, within about a quarter spacing of it, so ``coverage`` is
   lower than ``coverage_interior``.

@@ -110,6 +110,7 @@ MAX_GROWTH = 1.5
 
 def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points: np.ndarray,
                        normals: np.ndarray, owner: np.ndarray,
+                       max_radius: float = np.inf,
                        min_ratio: float = MIN_AXIS_RATIO) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Flatten ellipsoids so that none crosses the tangent planes of the surface points it owns.
 
@@ -117,11 +118,12 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
     direction n. Owning surface point p with outward normal n at distance o = n·(p − x) from
     the centre, it must have h(n) <= o; and a cell short of the surface everywhere grows out to
     the plane with the least room (by at most :data:`MAX_GROWTH`). Either way the ellipsoid is
-    scaled along n by
-    α = (h + o) / (2 h) about its inner extreme x − h n (an affine map, so it stays an
-    ellipsoid: A ← S A S with S = I + (α − 1) n nᵀ, and the centre moves by (o − h)/2 along
-    n): it then reaches exactly to the plane, keeps the inside it covered, and keeps its width
-    across n, so a flat face's ellipsoids all touch its plane.
+    scaled along n by α = (h + o) / (2 h) about its inner extreme x − h n (an affine map, so it
+    stays an ellipsoid: A ← S A S with S = I + (α − 1) n nᵀ, and the centre moves by (o − h)/2
+    along n): it then reaches exactly to the plane, keeps the inside it covered, and keeps its
+    width across n, so a flat face's ellipsoids all touch its plane. (The generator's clamps,
+    ``max_radius`` and ``min_ratio``, come last; an axis raised to ``min_ratio`` can cross the
+    plane again by a little.)
 
     Parameters
     ----------
@@ -137,6 +139,8 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
         Unit normals of the points' faces (either sign: each is turned away from its owner).
     owner : (P,) int64
         Particle each point belongs to (its nearest centre), 0..K-1.
+    max_radius : float
+        Upper clamp of every semi-axis (growth must not exceed the generator's).
     min_ratio : float
         Lower clamp of every semi-axis relative to the particle's largest.
 
@@ -157,7 +161,10 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
     owner_sorted = owner[order]
     rank = np.empty(owner.shape[0], np.int64)
     rank[order] = np.arange(owner.shape[0]) - np.searchsorted(owner_sorted, owner_sorted, side="left")
-    by_rank = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)] if owner.size else []
+    # the points of rank r (each particle's r-th), ascending: one stable sort, not a scan per rank
+    by_rank_order = np.argsort(rank, kind="stable")
+    bounds = np.searchsorted(rank[by_rank_order], np.arange(int(rank.max()) + 2)) if owner.size else []
+    by_rank = [by_rank_order[bounds[r]:bounds[r + 1]] for r in range(len(bounds) - 1)]
     eye = np.eye(3)
     touched = np.zeros(x.shape[0], bool)
 
@@ -194,10 +201,10 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
         room = np.where(o > 0.0, o / np.maximum(h, 1e-300), np.inf)
         best = np.full(x.shape[0], np.inf)
         np.minimum.at(best, owner, room)
-        first = np.full(x.shape[0], -1, np.int64)
+        first = np.full(x.shape[0], owner.size, np.int64)
         hit = np.flatnonzero((room == best[owner]) & np.isfinite(room))
-        first[owner[hit[::-1]]] = hit[::-1]  # (the first such point of each particle)
-        grow = np.flatnonzero((first >= 0) & ~touched & (best > 1.0) & (best < np.inf))
+        np.minimum.at(first, owner[hit], hit)  # (the first such point of each particle)
+        grow = np.flatnonzero((first < owner.size) & ~touched & (best > 1.0) & (best < np.inf))
         if grow.size:
             pick = first[grow]
             scale_along(owner[pick], nk[pick], h[pick], np.minimum(o[pick], MAX_GROWTH * h[pick]))
@@ -207,6 +214,8 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
         lam, vec = np.linalg.eigh(shape[touched])  # ascending
         r = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
         vec = vec[:, :, ::-1].copy()
+        # the generator's clamps (a clamped axis may cross the plane again, by little)
+        r = np.minimum(r, max_radius)
         r = np.maximum(r, np.maximum(min_ratio * r[:, :1], 1e-9 * radii[touched, :1]))
         vec[np.linalg.det(vec) < 0, :, 2] *= -1.0
         out_r[touched], out_rot[touched] = r, vec

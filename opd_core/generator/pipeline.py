@@ -228,7 +228,7 @@ def _tangent(x, radii, rot, is_volume, v, f, res: ResolvedSettings, seed: int):
     normal[vp] = ellipsoids.face_normals(x[vp], points, face_normal[face], owner)
     x, radii, rot = x.copy(), radii.copy(), rot.copy()
     x[vp], radii[vp], rot[vp] = ellipsoids.tangent_to_surface(x[vp], radii[vp], rot[vp], points,
-                                                              face_normal[face], owner)
+                                                              face_normal[face], owner, res.max_radius)
     return x, radii, rot, normal, points
 
 

@@ -126,7 +126,8 @@ def run_report(
         ref_error_pct = ref_self["rms_worst_pct"]
         converged = bool(np.isfinite(ref_error_pct) and ref_error_pct <= settings.tolerance_pct / 4)
         say(f"reference's own error {ref_error_pct:.3g} % ({'converged' if converged else 'NOT converged'})")
-        if converged or refinement == REFERENCE_REFINEMENTS or check.substeps * 2 > MAX_REFERENCE_SUBSTEPS:
+        # (the check becomes the next reference, which MAX_REFERENCE_SUBSTEPS caps)
+        if converged or refinement == REFERENCE_REFINEMENTS or check.substeps > MAX_REFERENCE_SUBSTEPS:
             break
         # the check becomes the reference, checked by a run twice as fine again
         reference, check = check, SolverSetting(check.substeps * 2, check.iterations)

@@ -23,10 +23,10 @@ kept apart by their clusters, and a contact between them would only fight the sh
   (about 16° between neighbouring cells of two flat faces), so flat faces resting or sliding on
   each other would push each other sideways. Particles on a face of their mesh carry its
   normal (:attr:`ParticleGraph.normal`, rotated with the particle); between bodies the contact
-  normal leans towards the face normal that best agrees with the Minkowski one — fully within
-  ``FACE_COS_FULL`` (20°), not at all beyond ``FACE_COS_NONE`` (40°), linearly in the cosine
-  between — and the gap is measured along the normal used (n·d − H(n), continuous in the
-  positions). Two flat faces then meet along their common normal, and at the same gap for
+  normal leans towards the two particles' face normals, each weighted by how well it agrees
+  with the Minkowski one — fully within ``FACE_COS_FULL`` (20°), not at all beyond
+  ``FACE_COS_NONE`` (40°), linearly in the cosine between — and the gap is measured along the
+  normal used (n·d − H(n), continuous in the positions). Two flat faces then meet along their common normal, and at the same gap for
   every pair of their particles that overlaps across the face: they close in the same
   substep. (With the face normal only within 15° and up to 35°, the pairs offset further
   measured gaps up to 2 mm larger; a box dropped flat onto another at 240 substeps per frame
@@ -353,37 +353,35 @@ FACE_COS_NONE = math.cos(math.radians(40.0))
 
 
 @kernel
+def _face_weight(c):
+    """How much a face normal at cosine c from the Minkowski normal counts: 1 within
+    ``FACE_COS_FULL``, 0 beyond ``FACE_COS_NONE``, linear in the cosine between."""
+    return min(1.0, max(0.0, (c - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE)))
+
+
+@kernel
 def face_blend(face_n, a, b, nx, ny, nz):
     """The contact normal (a → b) between two bodies' particles: the Minkowski normal n leaned
-    towards the face normal (a's, minus b's, or their mean) that agrees best with it."""
+    towards the faces' normals (a's and minus b's), each weighted by how well it agrees with n
+    (:func:`_face_weight`), by the larger weight. Every weight is continuous in n, so is the
+    result (picking the best one jumped where two agreed equally)."""
     ax, ay, az = face_n[a, 0], face_n[a, 1], face_n[a, 2]
     bx, by, bz = -face_n[b, 0], -face_n[b, 1], -face_n[b, 2]
-    has_a = ax * ax + ay * ay + az * az > 0.0
-    has_b = bx * bx + by * by + bz * bz > 0.0
-    best = -2.0
-    sx, sy, sz = 0.0, 0.0, 0.0
-    if has_a:
-        c = nx * ax + ny * ay + nz * az
-        if c > best:
-            best, sx, sy, sz = c, ax, ay, az
-    if has_b:
-        c = nx * bx + ny * by + nz * bz
-        if c > best:
-            best, sx, sy, sz = c, bx, by, bz
-    if has_a and has_b:
-        mx, my, mz = ax + bx, ay + by, az + bz
-        ml = math.sqrt(mx * mx + my * my + mz * mz)
-        if ml > 1.0:  # (the two faces within 120° of facing each other: a mean exists)
-            mx, my, mz = mx / ml, my / ml, mz / ml
-            c = nx * mx + ny * my + nz * mz
-            if c > best:
-                best, sx, sy, sz = c, mx, my, mz
-    if not best > FACE_COS_NONE:
+    wa = 0.0
+    wb = 0.0
+    if ax * ax + ay * ay + az * az > 0.0:
+        wa = _face_weight(nx * ax + ny * ay + nz * az)
+    if bx * bx + by * by + bz * bz > 0.0:
+        wb = _face_weight(nx * bx + ny * by + nz * bz)
+    beta = max(wa, wb)
+    if beta == 0.0:
         return nx, ny, nz
-    beta = min(1.0, (best - FACE_COS_NONE) / (FACE_COS_FULL - FACE_COS_NONE))
-    kx = (1.0 - beta) * nx + beta * sx
-    ky = (1.0 - beta) * ny + beta * sy
-    kz = (1.0 - beta) * nz + beta * sz
+    # (both within 40° of n: at most 80° apart, so their weighted sum is never zero)
+    sx, sy, sz = wa * ax + wb * bx, wa * ay + wb * by, wa * az + wb * bz
+    sl = math.sqrt(sx * sx + sy * sy + sz * sz)
+    kx = (1.0 - beta) * nx + beta * sx / sl
+    ky = (1.0 - beta) * ny + beta * sy / sl
+    kz = (1.0 - beta) * nz + beta * sz / sl
     kl = math.sqrt(kx * kx + ky * ky + kz * kz)
     return kx / kl, ky / kl, kz / kl
 
