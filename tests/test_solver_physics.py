@@ -582,3 +582,24 @@ def test_box_dropped_flat_on_a_box_lands_flat_at_any_step(flat_boxes, substeps):
     r0 = rest - rest.mean(0)
     assert np.abs(r[:, 2] - r0[:, 2]).max() < np.sin(np.radians(1.0)) * 0.15
     assert np.abs(state.omega[top]).max() < 0.05 and np.abs(state.v[top]).max() < 0.05
+
+
+def test_face_blend_is_continuous_and_exact_on_a_face():
+    """The contact normal between two bodies' particles is a continuous function of the
+    Minkowski normal (picking the best-agreeing face normal jumped by 15° where a's and −b's
+    agreed equally), and it is a's face normal itself when only that one is near."""
+    from opd_core.solver.contacts import face_blend
+
+    tilt = np.radians(30.0)
+    face_n = np.array([[0.0, 0.0, 1.0], [-np.sin(tilt), 0.0, -np.cos(tilt)]])  # −b: 30° from a
+    angles = np.radians(np.linspace(-30.0, 70.0, 4001))
+    out = np.array([face_blend(face_n, 0, 1, np.sin(t), 0.0, np.cos(t)) for t in angles])
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    step = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    assert step.max() < 5 * (angles[1] - angles[0]), np.degrees(step.max())
+    # within 20° of a and more than 40° from −b: exactly a's normal
+    t = np.radians(-15.0)
+    assert np.allclose(face_blend(face_n, 0, 1, np.sin(t), 0.0, np.cos(t)), (0.0, 0.0, 1.0), atol=1e-15)
+    # without face normals: the Minkowski normal untouched
+    none = np.zeros((2, 3))
+    assert face_blend(none, 0, 1, 0.6, 0.0, 0.8) == (0.6, 0.0, 0.8)
