@@ -83,7 +83,7 @@ def coverage_stats(solid_points: np.ndarray, x: np.ndarray, rot: np.ndarray, rad
             dist = cKDTree(surface).query(probes, workers=-1)[0]
             # a solid thinner than a spacing (a plate): its inner half
             deep = dist >= min(depth, 0.5 * float(dist.max()))
-        out["coverage_interior"] = float(covered[deep].mean()) if deep.any() else out["coverage"]
+        out["coverage_interior"] = float(covered[deep].mean())  # (the deepest probe is always in)
     vp = np.flatnonzero(volume_particles)
     if vp.size:
         vol = radii[vp].prod(axis=1)

@@ -108,6 +108,13 @@ TANGENT_SWEEPS = 3
 MAX_GROWTH = 1.5
 
 
+def _outward(x: np.ndarray, points: np.ndarray, normals: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """(P, 3) the points' face normals, each turned away from its owner's centre (meshes may
+    have faces of either orientation)."""
+    side = np.where(np.einsum("pi,pi->p", points - x[owner], normals) < 0.0, -1.0, 1.0)
+    return normals * side[:, None]
+
+
 def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points: np.ndarray,
                        normals: np.ndarray, owner: np.ndarray,
                        max_radius: float = np.inf,
@@ -155,8 +162,7 @@ def tangent_to_surface(x: np.ndarray, radii: np.ndarray, rot: np.ndarray, points
     """
     x = x.copy()
     shape = np.einsum("kij,kj,klj->kil", rot, radii**2, rot)
-    side = np.where(np.einsum("pi,pi->p", points - x[owner], normals) < 0.0, -1.0, 1.0)
-    n = normals * side[:, None]
+    n = _outward(x, points, normals, owner)
     order = np.argsort(owner, kind="stable")
     owner_sorted = owner[order]
     rank = np.empty(owner.shape[0], np.int64)
@@ -239,8 +245,7 @@ def face_normals(x: np.ndarray, points: np.ndarray, normals: np.ndarray,
     the interior, get zero.
     """
     k = x.shape[0]
-    side = np.where(np.einsum("pi,pi->p", points - x[owner], normals) < 0.0, -1.0, 1.0)
-    n = normals * side[:, None]
+    n = _outward(x, points, normals, owner)
     total = np.zeros((k, 3))
     np.add.at(total, owner, n)
     length = np.linalg.norm(total, axis=1)

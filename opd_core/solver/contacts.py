@@ -26,13 +26,12 @@ kept apart by their clusters, and a contact between them would only fight the sh
   normal leans towards the two particles' face normals, each weighted by how well it agrees
   with the Minkowski one — fully within ``FACE_COS_FULL`` (20°), not at all beyond
   ``FACE_COS_NONE`` (40°), linearly in the cosine between — and the gap is measured along the
-  normal used (n·d − H(n), continuous in the positions). Two flat faces then meet along their common normal, and at the same gap for
-  every pair of their particles that overlaps across the face: they close in the same
-  substep. (With the face normal only within 15° and up to 35°, the pairs offset further
-  measured gaps up to 2 mm larger; a box dropped flat onto another at 240 substeps per frame
-  closed four contacts off to one side first, took 8 rad/s of spin from them and tumbled
-  off.) Edges,
-  corners and interiors keep the Minkowski normal.
+  normal used (n·d − H(n), continuous in the positions). Two flat faces then meet along their
+  common normal, and at the same gap for every pair of their particles that overlaps across
+  the face: they close in the same substep. (With the face normal only within 15° and up to
+  35°, the pairs offset further measured gaps up to 2 mm larger; a box dropped flat onto
+  another at 240 substeps per frame closed four contacts off to one side first, took 8 rad/s
+  of spin from them and tumbled off.) Edges, corners and interiors keep the Minkowski normal.
 - Speculative contacts between bodies: a pair is kept when its gap at x is below the relative
   motion of the substep, and the constraint n·(p_i − p_j) ≥ H(n) with n fixed at x is enforced
   on the predicted positions: two particles cannot pass through each other within a substep,

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..graph import ParticleGraph
+from ..quaternion import quat_to_matrix_np
 from .settings import Ground, Material, SolverSettings
 
 #: Weight, in units of the body's mass, of a pinned or touching particle in a rigid body's fit.
@@ -174,9 +175,8 @@ class Model:
         self.x_rest_s, self.q_rest_s, self.radii_s, self.m_s = x, q, radii, m
         # the graphs' surface normals in each particle's own frame (rotated with it); zero for
         # particles that are not on a face of their mesh
-        from ..quaternion import quat_to_matrix_np
-
-        self.face_normal_s = np.ascontiguousarray(np.einsum("nji,nj->ni", quat_to_matrix_np(q), normal))
+        rot = quat_to_matrix_np(q)  # (N, 3, 3) rest rotations, solver order
+        self.face_normal_s = np.ascontiguousarray(np.einsum("nji,nj->ni", rot, normal))
         self.body_s, self.object_s = body, obj
         self.nbr_ptr_s, self.nbr_idx_s = ptr, idx
 
@@ -219,9 +219,6 @@ class Model:
         self.body_rest_centre = np.add.reduceat(m[:, None] * x, bstart[:-1], axis=0) / self.body_mass[:, None]
         self.body_pinned = np.add.reduceat(pinned.astype(np.int64), bstart[:-1]) > 0
         self.rest_rel_s = x - self.body_rest_centre[body]
-        from ..quaternion import quat_to_matrix_np
-
-        rot = quat_to_matrix_np(q)
         ell = np.einsum("nij,nj,nkj->nik", rot, radii**2, rot) * (m / 5.0)[:, None, None]
         self.body_ellipsoids = np.add.reduceat(ell, bstart[:-1], axis=0) if n else np.zeros((0, 3, 3))
         # size of each body: radius of gyration of its rest shape, the particles' volumes
