@@ -663,10 +663,11 @@ class NaiveSolver:
                         continue
                     pen = -d
                     depth[i] = max(depth[i], pen)
-                    corr = pen * nrm
+                    push = pen
                     old = gr.height + support(shapes[i], nrm) - nrm @ x[i]
                     if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
-                        corr = max(pen - (1.0 - self.self_relax) * old, 0.0) * nrm
+                        push = max(pen - (1.0 - self.self_relax) * old, 0.0)
+                    corr = push * nrm
                     if md.uses_friction:
                         disp = p[i] + corr - x[i]
                         tan = disp - (disp @ nrm) * nrm
@@ -674,7 +675,7 @@ class NaiveSolver:
                         if t > 0:
                             ms = 0.5 * (md.mu_s_s[i] + gr.static_friction)
                             mk = 0.5 * (md.mu_k_s[i] + gr.dynamic_friction)
-                            corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
+                            corr = corr - tan * (1.0 if t < ms * push else min(mk * push / t, 1.0))
                     if md.soft_s[i]:
                         p[i] += corr
                     else:
@@ -706,6 +707,7 @@ class NaiveSolver:
                             weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
                             old = hs - nrm @ (x[i] - x[j])  # overlap at the substep's start
                             push = max(pen - (1.0 - self.self_relax) * old, 0.0) if old > 0 else pen
+                            normal = push  # friction's limit (before the bounce)
                             u = (p[i] - x[i]) - (p[j] - x[j])
                             un = u @ nrm
                             if -un > self.rest_threshold:
@@ -717,7 +719,7 @@ class NaiveSolver:
                                 if t > 0:
                                     ms = 0.5 * (md.mu_s_s[i] + md.mu_s_s[j])
                                     mk = 0.5 * (md.mu_k_s[i] + md.mu_k_s[j])
-                                    corr = corr - tan * (1.0 if t < ms * pen else min(mk * pen / t, 1.0))
+                                    corr = corr - tan * (1.0 if t < ms * normal else min(mk * normal / t, 1.0))
                             add[i] += weight * corr
                     for i in range(n):
                         if md.soft_s[i]:
@@ -784,7 +786,15 @@ class NaiveSolver:
             if not vpre < 0.0:
                 continue
             e = 0.0 if -vpre <= rest_speed else 0.5 * (md.bounce_s[i] + md.ground.bounce)
-            v[i] += (-e * vpre - nrm @ v[i]) * nrm
+            dv = -e * vpre - nrm @ v[i]
+            v[i] += dv * nrm
+            if dv > 0 and md.uses_friction:  # the impulse's Coulomb friction
+                ms = 0.5 * (md.mu_s_s[i] + md.ground.static_friction)
+                mk = 0.5 * (md.mu_k_s[i] + md.ground.dynamic_friction)
+                tan = v[i] - (nrm @ v[i]) * nrm
+                t = np.linalg.norm(tan)
+                if t > 0 and (ms > 0 or mk > 0):
+                    v[i] -= tan * (1.0 if t < ms * dv else min(mk * dv / t, 1.0))
             flag[i] = True
         for b in range(md.body_count):
             sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])

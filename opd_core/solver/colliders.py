@@ -247,37 +247,38 @@ def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_
 
 
 @parallel_kernel
-def collider_contacts(p, x, shape, inv_m, soft, skip, plane, relax, dp, depth):
+def collider_contacts(p, x, shape, inv_m, soft, skip, plane, relax, dp, depth, push):
     """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
     n = p.shape[0]
     for i in prange(n):
         depth[i] = 0.0
+        push[i] = 0.0
         height = plane[i, 3]
         if inv_m[i] == 0.0 or skip[i] or not math.isfinite(height):
             continue
-        depth[i] = plane_push(p, x, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
+        depth[i], push[i] = plane_push(p, x, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
                               height, relax)
 
 
 @parallel_kernel
-def collider_friction(p, x, dp, soft, depth, mu_s, mu_k, plane, mu):
+def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
     """:func:`.contacts.ground_friction` on each particle's collider plane."""
     n = p.shape[0]
     for i in prange(n):
-        pen = depth[i]
-        if pen == 0.0:
+        if push[i] == 0.0:
             continue
-        plane_friction(p, x, dp, soft, i, pen, plane[i, 0], plane[i, 1], plane[i, 2],
+        plane_friction(p, x, dp, soft, i, push[i], plane[i, 0], plane[i, 1], plane[i, 2],
                        0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1]))
 
 
 @parallel_kernel
-def collider_restitution(v, v_pre, depth, bounce, plane, rest_speed, flag):
+def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_speed, flag):
     """:func:`.contacts.ground_restitution` on each particle's collider plane (no collider
     bounce: e = bounce/2). Sets ``flag[i]`` for changed particles and leaves the others."""
     n = v.shape[0]
     for i in prange(n):
         if depth[i] == 0.0:
             continue
-        if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i], rest_speed):
+        if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i],
+                             rest_speed, 0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1])):
             flag[i] = True

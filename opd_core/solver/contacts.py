@@ -41,11 +41,17 @@ kept apart by their clusters, and a contact between them would only fight the sh
 
 Corrections are Jacobi-averaged per particle and written to a separate buffer (never into another
 particle's row). Friction is Coulomb at position level (Macklin et al. 2014, §6.1): the tangential
-displacement of the substep is removed if it is below μ_s times the penetration, otherwise
-reduced by μ_k times the penetration. Ground bounce e: the position solve pushes out the
-penetration only; :func:`ground_restitution` then sets the normal velocity of contacts that
-approached faster than 2|g|h to e times the approach speed (and of slower, resting ones to 0), so
-the rebound does not depend on h and a push-out adds no energy. Pair contacts: a contact whose
+displacement of the substep is removed if it is below μ_s times the normal correction, otherwise
+reduced by μ_k times it. The normal correction is the push-out actually applied, not the
+penetration: an overlap a soft particle already had at the substep's start is pushed out over
+several substeps, and a limit of μ × the whole overlap in every substep made friction grow as
+1/h (a soft box sliding at 2 m/s stopped after 0.44 m at 16 substeps per frame, 0.29 m at 64,
+and jumped backwards at 256; now 0.450 / 0.452 / 0.451 m, Coulomb's v²/2μg = 0.453 m). Ground
+bounce e: the position solve pushes out the penetration only; :func:`ground_restitution` then
+sets the normal velocity of contacts that approached faster than 2|g|h to e times the approach
+speed (and of slower, resting ones to 0), so the rebound does not depend on h and a push-out
+adds no energy; the normal velocity that pass adds carries its Coulomb friction too, so an
+impact's friction is μ × its whole normal impulse wherever in a substep it began. Pair contacts: a contact whose
 approach A = −n·(p − x) this substep is above the resting threshold 2|g|h² is pushed out by
 P + e(2A − P) instead of its penetration P: e = 0 stops it at the surface, e = 1 reflects the
 whole substep's motion, so it leaves with up to e times its approach speed. No division by a speed anywhere (the seed's σ
@@ -63,44 +69,49 @@ from .linalg import solve_sym3, support
 
 
 @parallel_kernel
-def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, relax, dp, depth):
+def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, relax, dp, depth, push):
     """Push particles above the plane; soft ones in place, those of pinned rigid bodies into dp
-    (for the fit); ``skip``ped ones (unpinned rigid bodies) meet it in :mod:`.rigid_contacts`."""
+    (for the fit); ``skip``ped ones (unpinned rigid bodies) meet it in :mod:`.rigid_contacts`.
+    ``depth`` gets each particle's penetration, ``push`` the normal correction applied (m)."""
     n = p.shape[0]
     for i in prange(n):
         depth[i] = 0.0
+        push[i] = 0.0
         if inv_m[i] == 0.0 or skip[i]:
             continue
-        depth[i] = plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax)
+        depth[i], push[i] = plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax)
 
 
 @parallel_kernel
-def ground_restitution(v, v_pre, depth, bounce, nx, ny, nz, ground_bounce, rest_speed, flag):
+def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_bounce,
+                       ground_mu_s, ground_mu_k, rest_speed, flag):
     """Velocity pass after the position solve (Müller et al. 2020, §3.5): a particle in ground
     contact that approached with normal speed −ṽ_n > ``rest_speed`` (2|g|h) before the solve
     leaves with e·(−ṽ_n), one approaching slower (resting) with 0, whatever the push-out of the
     position solve gave it. So the rebound is e × the impact speed at any substep size, and
-    pushing out an old penetration adds no energy. ``flag[i]`` marks changed particles (rigid
-    bodies take them into their velocity fit, see :mod:`.shape_matching`).
+    pushing out an old penetration adds no energy. The normal velocity this pass adds brings its
+    Coulomb friction with it (:func:`plane_restitution`). ``flag[i]`` marks changed particles
+    (rigid bodies take them into their velocity fit, see :mod:`.shape_matching`).
     """
     n = v.shape[0]
     for i in prange(n):
         flag[i] = False
         if depth[i] == 0.0:
             continue
-        if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed):
+        if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed,
+                             0.5 * (mu_s[i] + ground_mu_s), 0.5 * (mu_k[i] + ground_mu_k)):
             flag[i] = True
 
 
 @parallel_kernel
-def ground_friction(p, x, dp, soft, depth, mu_s, mu_k, nx, ny, nz, ground_mu_s, ground_mu_k):
-    """Coulomb friction of the particles in ground contact (after :func:`ground_contacts`)."""
+def ground_friction(p, x, dp, soft, push, mu_s, mu_k, nx, ny, nz, ground_mu_s, ground_mu_k):
+    """Coulomb friction of the particles in ground contact, on the ``push`` of
+    :func:`ground_contacts`."""
     n = p.shape[0]
     for i in prange(n):
-        pen = depth[i]
-        if pen == 0.0:
+        if push[i] == 0.0:
             continue
-        plane_friction(p, x, dp, soft, i, pen, nx, ny, nz, 0.5 * (mu_s[i] + ground_mu_s),
+        plane_friction(p, x, dp, soft, i, push[i], nx, ny, nz, 0.5 * (mu_s[i] + ground_mu_s),
                        0.5 * (mu_k[i] + ground_mu_k))
 
 
@@ -109,16 +120,18 @@ def ground_friction(p, x, dp, soft, depth, mu_s, mu_k, nx, ny, nz, ground_mu_s, 
 @kernel
 def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
     """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
-    particles move in place, rigid ones into ``dp`` (for the fit). Returns the depth (0 if clear).
+    particles move in place, rigid ones into ``dp`` (for the fit). Returns (depth, push): the
+    penetration and the normal correction applied (both 0 if clear).
 
     A soft particle's motion into the plane this substep is stopped fully, but a penetration it
     already had at the substep's start x only by the fraction ``relax``: pushed out at once, a
     body that starts inside the ground (or is pressed in by another) passes the push-out on to
-    its whole shape as a jump of penetration / h."""
+    its whole shape as a jump of penetration / h. The push, not the depth, is the contact's
+    normal impulse × h / m, so it is what friction is limited by."""
     sup = support(shape, i, nx, ny, nz)
     d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
     if d >= 0.0:
-        return 0.0
+        return 0.0, 0.0
     pen = -d
     if soft[i]:
         old = height + sup - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
@@ -128,17 +141,24 @@ def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
         p[i, 0] += push * nx
         p[i, 1] += push * ny
         p[i, 2] += push * nz
-    else:
-        dp[i, 0] += pen * nx
-        dp[i, 1] += pen * ny
-        dp[i, 2] += pen * nz
-    return pen
+        return pen, push
+    dp[i, 0] += pen * nx
+    dp[i, 1] += pen * ny
+    dp[i, 2] += pen * nz
+    return pen, pen
 
 
 @kernel
-def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed):
+def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, ms, mk):
     """Set particle i's normal velocity to −e × its approach speed before the solve (0 below
-    ``rest_speed``); returns False (and changes nothing) when it was not approaching."""
+    ``rest_speed``); returns False (and changes nothing) when it was not approaching.
+
+    The normal speed dv this adds is an impulse of the contact like the position solve's push,
+    so Coulomb friction goes with it: the tangential velocity stops if below ms·dv, else drops
+    by mk·dv. Without it the friction of an impact depended on where in its substep the contact
+    began: the push-out (and its friction) covers only the motion past the plane, and the rest
+    of the approach speed was removed here, frictionless (a soft box landing while sliding kept
+    1.19…1.26 m/s of its 2 m/s at 64…512 substeps per frame, in no order)."""
     vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
     if not vpre < 0.0:
         return False
@@ -149,13 +169,25 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed):
     v[i, 0] += dv * nx
     v[i, 1] += dv * ny
     v[i, 2] += dv * nz
+    if dv > 0.0 and (ms > 0.0 or mk > 0.0):
+        vn += dv
+        tx = v[i, 0] - vn * nx
+        ty = v[i, 1] - vn * ny
+        tz = v[i, 2] - vn * nz
+        t = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if t > 0.0:
+            f = 1.0 if t < ms * dv else min(mk * dv / t, 1.0)
+            v[i, 0] -= f * tx
+            v[i, 1] -= f * ty
+            v[i, 2] -= f * tz
     return True
 
 
 @kernel
-def plane_friction(p, x, dp, soft, i, pen, nx, ny, nz, ms, mk):
-    """Position-level Coulomb friction of particle i at depth ``pen`` on a plane of normal n:
-    the tangential motion this substep is undone if below ms·pen (static), else cut by mk·pen."""
+def plane_friction(p, x, dp, soft, i, push, nx, ny, nz, ms, mk):
+    """Position-level Coulomb friction of particle i pushed out by ``push`` along the plane's
+    normal n: the tangential motion this substep is undone if below ms·push (static), else cut by
+    mk·push."""
     ddx = p[i, 0] - x[i, 0]
     ddy = p[i, 1] - x[i, 1]
     ddz = p[i, 2] - x[i, 2]
@@ -170,10 +202,10 @@ def plane_friction(p, x, dp, soft, i, pen, nx, ny, nz, ms, mk):
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
     if t == 0.0:
         return
-    if t < ms * pen:
+    if t < ms * push:
         f = 1.0
     else:
-        f = min(mk * pen / t, 1.0)
+        f = min(mk * push / t, 1.0)
     if soft[i]:
         p[i, 0] -= f * tx
         p[i, 1] -= f * ty
@@ -776,6 +808,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             push = pen
             if old > 0.0:
                 push = max(pen - (1.0 - self_relax) * old, 0.0)
+            normal = push  # friction's limit (a bounce is the velocity's, as on the ground)
             ux = (p[i, 0] - x[i, 0]) - (p[j, 0] - x[j, 0])
             uy = (p[i, 1] - x[i, 1]) - (p[j, 1] - x[j, 1])
             uz = (p[i, 2] - x[i, 2]) - (p[j, 2] - x[j, 2])
@@ -793,7 +826,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
                 if t > 0.0:
                     ms = 0.5 * (mu_s[i] + mu_s[j])
                     mk = 0.5 * (mu_k[i] + mu_k[j])
-                    f = 1.0 if t < ms * pen else min(mk * pen / t, 1.0)
+                    f = 1.0 if t < ms * normal else min(mk * normal / t, 1.0)
                     sx -= weight * f * tx
                     sy -= weight * f * ty
                     sz -= weight * f * tz

@@ -149,6 +149,7 @@ class Simulator:
             self.soft_ellipsoids = z((model.body_count, 3, 3))
         self.depth_ground, self.depth_pairs = z(n), z(n)
         self.depth_colliders = z(n)
+        self.push_ground, self.push_colliders = z(n), z(n)
         # deepest contact of each particle over the substep's iterations (for the velocity
         # pass; with one iteration the same array as the iteration's depth)
         if self.settings.iterations > 1:
@@ -222,6 +223,12 @@ class Simulator:
             self.collider_margin = 0.1 * float(model.bound_s.mean())
         if model.uses_ground:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
+        # Coulomb coefficients of the velocity pass (zeros: a frictionless scene's)
+        fr = model.uses_friction
+        self.vel_mu_s = model.mu_s_s if fr else z(n)
+        self.vel_mu_k = model.mu_k_s if fr else z(n)
+        self.vel_g_mu_s = float(model.ground.static_friction) if fr and model.uses_ground else 0.0
+        self.vel_g_mu_k = float(model.ground.dynamic_friction) if fr and model.uses_ground else 0.0
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre = z((n, 3))
         if model.uses_ground or model.uses_colliders:
@@ -432,20 +439,21 @@ class Simulator:
                 g = model.ground
                 nx, ny, nz = self.ground_n
                 C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
-                                  nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground)
+                                  nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground,
+                                  self.push_ground)
                 if s.iterations > 1:  # the velocity pass sees contacts of any iteration
                     np.maximum(self.seen_ground, self.depth_ground, out=self.seen_ground)
                 if model.uses_friction:
-                    C.ground_friction(p, x, self.dp, model.soft_s, self.depth_ground, model.mu_s_s,
+                    C.ground_friction(p, x, self.dp, model.soft_s, self.push_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
             if model.uses_colliders:
                 CO.collider_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
                                      self.collider_plane, self.self_relax, self.dp,
-                                     self.depth_colliders)
+                                     self.depth_colliders, self.push_colliders)
                 if s.iterations > 1:
                     np.maximum(self.seen_colliders, self.depth_colliders, out=self.seen_colliders)
                 if model.uses_friction:
-                    CO.collider_friction(p, x, self.dp, model.soft_s, self.depth_colliders,
+                    CO.collider_friction(p, x, self.dp, model.soft_s, self.push_colliders,
                                          model.mu_s_s, model.mu_k_s, self.collider_plane,
                                          self.collider_mu)
             if model.uses_pairs:
@@ -592,13 +600,17 @@ class Simulator:
         flag = self.rest_flag
         if model.uses_ground:
             nx, ny, nz = self.ground_n
-            C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, nx, ny, nz,
-                                 model.ground.bounce, self.rest_speed, flag)
+            g = model.ground
+            C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, self.vel_mu_s,
+                                 self.vel_mu_k, nx, ny, nz, g.bounce, self.vel_g_mu_s,
+                                 self.vel_g_mu_k, self.rest_speed, flag)
         else:
             flag[:] = False
         if model.uses_colliders:
             CO.collider_restitution(self.v, self.v_pre, self.seen_colliders, model.bounce_s,
-                                    self.collider_plane, self.rest_speed, flag)
+                                    self.vel_mu_s, self.vel_mu_k, self.collider_plane,
+                                    self.collider_mu,
+                                    self.rest_speed, flag)
         if not model.uses_rigid:
             return
         hit = np.logical_or.reduceat(flag, model.body_ptr_s[:-1]) & model.body_rigid
