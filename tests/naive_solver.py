@@ -365,7 +365,7 @@ class NaiveSolver:
                     p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                     qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
-    def pair_velocities(self, x, v, v_pre, pairs):
+    def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end):
         """Soft particles' pair push-out gives no speed (contacts.pair_velocities)."""
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
@@ -385,6 +385,8 @@ class NaiveSolver:
                 un = nrm @ (v_pre[i] - v_pre[j])
                 target = un if un >= 0 else (0.0 if -un <= rest_speed
                                              else -0.5 * (md.bounce_s[i] + md.bounce_s[j]) * un)
+                target += max(support(shapes_end[i], nrm) + support(shapes_end[j], nrm)
+                              - support(shapes[i], nrm) - support(shapes[j], nrm), 0.0) / self.h
                 vn = nrm @ (snap[i] - snap[j])
                 if vn > target:
                     kj = 1 if md.planar_s[j] else max(counts[j], 1)
@@ -562,6 +564,9 @@ class NaiveSolver:
         g = np.asarray(s.gravity)
         p, qp = x.copy(), q.copy()
         x0, t0 = x.copy(), centre.copy()
+        # each particle's shape a substep ago, exp(−ωh)·q: old overlaps are measured with it
+        shapes_prev = [shape_matrix(quat_multiply_np(quat_exp(-omega[i], h), q[i]), md.radii_s[i])
+                       for i in range(n)]
         q0 = np.array([quat_multiply_np(q[md.body_ptr_s[b]], quat_conjugate_np(md.q_rest_s[md.body_ptr_s[b]]))
                        for b in range(md.body_count)])
         spin = {}
@@ -664,7 +669,7 @@ class NaiveSolver:
                     pen = -d
                     depth[i] = max(depth[i], pen)
                     push = pen
-                    old = gr.height + support(shapes[i], nrm) - nrm @ x[i]
+                    old = gr.height + support(shapes_prev[i], nrm) - nrm @ x[i]
                     if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
                         push = max(pen - (1.0 - self.self_relax) * old, 0.0)
                     corr = push * nrm
@@ -705,7 +710,8 @@ class NaiveSolver:
                             pen = -cval
                             kj = 1 if md.planar_s[j] else max(counts[j], 1)
                             weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
-                            old = hs - nrm @ (x[i] - x[j])  # overlap at the substep's start
+                            # overlap at the substep's start, with the shapes of a substep ago
+                            old = support(shapes_prev[i], nrm) + support(shapes_prev[j], nrm) - nrm @ (x[i] - x[j])
                             push = max(pen - (1.0 - self.self_relax) * old, 0.0) if old > 0 else pen
                             normal = push  # friction's limit (before the bounce)
                             u = (p[i] - x[i]) - (p[j] - x[j])
@@ -739,10 +745,11 @@ class NaiveSolver:
         v_pre = v.copy()
         x[:], v[:], omega[:] = p, new_v, new_omega
         q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
+        shapes_end = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
         if md.uses_ground:
-            self.restitution(x, v, v_pre, omega, depth)
+            self.restitution(x, v, v_pre, omega, depth, shapes, shapes_end)
         if md.uses_pairs:
-            self.pair_velocities(x, v, v_pre, pairs)
+            self.pair_velocities(x, v, v_pre, pairs, shapes, shapes_end)
         if contacts is not None:
             self.rigid_contact_velocities(x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w,
                                           lam_c, pairs)
@@ -771,7 +778,7 @@ class NaiveSolver:
                     v[i] += k * (vc + np.cross(om, r[t]) - v[i])
                     omega[i] += k * (om - omega[i])
 
-    def restitution(self, x, v, v_pre, omega, depth):
+    def restitution(self, x, v, v_pre, omega, depth, shapes, shapes_end):
         """Velocity-level ground restitution; rigid bodies refit their velocity to it."""
         from opd_core.solver.simulator import VELOCITY_FIT_WEIGHT
 
@@ -786,7 +793,8 @@ class NaiveSolver:
             if not vpre < 0.0:
                 continue
             e = 0.0 if -vpre <= rest_speed else 0.5 * (md.bounce_s[i] + md.ground.bounce)
-            dv = -e * vpre - nrm @ v[i]
+            rise = max(support(shapes_end[i], nrm) - support(shapes[i], nrm), 0.0) / self.h
+            dv = -e * vpre + rise - nrm @ v[i]
             v[i] += dv * nrm
             if dv > 0 and md.uses_friction:  # the impulse's Coulomb friction
                 ms = 0.5 * (md.mu_s_s[i] + md.ground.static_friction)

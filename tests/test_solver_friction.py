@@ -7,10 +7,15 @@ particle already had at the substep's start is pushed out only partly per subste
 charged the whole overlap in every substep and friction grew as 1/h (a soft box sliding at 2 m/s
 stopped after 0.44 m at 16 substeps per frame, 0.29 m at 64 and jumped backwards at 256);
 (2) the velocity pass removed the part of an impact's approach speed that the push-out had not,
-frictionless, so an impact's friction depended on the phase of the contact in its substep.
+frictionless, so an impact's friction depended on the phase of the contact in its substep;
+(3) what a turning flat particle pressed into the ground was measured as an old overlap, and the
+velocity pass stopped the centre that had to rise with its rim, so a soft box that landed while
+sliding stopped a little shorter at every doubling of the substeps.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -93,3 +98,27 @@ def test_an_impact_with_little_sliding_sticks(surface, substeps, height):
     # sliding 1 m/s < μ_s · 3 m/s: static friction stops it
     v = _one_particle_impact(surface, (1.0, 0.0, -3.0), substeps, height)
     assert np.abs(v).max() < 1e-9, v
+
+
+def test_a_soft_box_landing_while_sliding_stops_at_the_same_place_at_any_substep_count(generated_box):
+    # dropped 7 cm while sliding at 2 m/s: the landing's friction (μ × its normal impulse) and
+    # the slide after it must not depend on the step. Its flat surface particles turn as the
+    # soft box rocks on landing; measured as old overlaps (relaxed, charged to friction every
+    # substep) they stopped it 1.3, 2.7, 5.3 mm shorter at each doubling of 64…1024 substeps.
+    lifted = dataclasses.replace(generated_box, x=generated_box.x + [0.0, 0.0, 0.07])
+    mat = Material(stiffness=0.5, damping=0.05, static_friction=MU_S, dynamic_friction=MU_K)
+    ends = {}
+    for substeps in (128, 256, 512):
+        s = SolverSettings(fps=24, substeps=substeps, iterations=1)
+        model = Model.build([lifted], mat, s, ground=Ground(static_friction=MU_S, dynamic_friction=MU_K))
+        state = State.rest(model, velocity=np.array([[2.0, 0.0, 0.0]]))
+        sim = Simulator(model, s)
+        start = _centre(state, model)
+        for f in range(14):
+            sim.step(state, f)
+        ends[substeps] = (_centre(state, model) - start)[0]
+        assert np.abs(state.v).max() < 0.05, substeps  # stopped
+    # Coulomb on the flat slide alone would give 0.41 m after landing at 0.24 m; the landing's
+    # friction takes about μ × (1.17 m/s + its rebound) of the 2 m/s first
+    assert 0.43 < ends[512] < 0.52, ends
+    assert abs(ends[128] - ends[512]) < 1.5e-3 and abs(ends[256] - ends[512]) < 1e-3, ends

@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..jit import kernel, parallel_kernel, prange
 from .contacts import plane_friction, plane_push, plane_restitution
+from .linalg import support
 
 #: Cell-triangle entries above which the triangle grid's cell is doubled (memory bound).
 MAX_GRID_ENTRIES = 1 << 22
@@ -247,7 +248,7 @@ def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_
 
 
 @parallel_kernel
-def collider_contacts(p, x, shape, inv_m, soft, skip, plane, relax, dp, depth, push):
+def collider_contacts(p, x, shape, shape_prev, inv_m, soft, skip, plane, relax, dp, depth, push):
     """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
     n = p.shape[0]
     for i in prange(n):
@@ -256,7 +257,7 @@ def collider_contacts(p, x, shape, inv_m, soft, skip, plane, relax, dp, depth, p
         height = plane[i, 3]
         if inv_m[i] == 0.0 or skip[i] or not math.isfinite(height):
             continue
-        depth[i], push[i] = plane_push(p, x, dp, shape, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
+        depth[i], push[i] = plane_push(p, x, dp, shape, shape_prev, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
                               height, relax)
 
 
@@ -272,13 +273,16 @@ def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
 
 
 @parallel_kernel
-def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_speed, flag):
+def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_speed, shape0, shape1,
+                         inv_h, flag):
     """:func:`.contacts.ground_restitution` on each particle's collider plane (no collider
     bounce: e = bounce/2). Sets ``flag[i]`` for changed particles and leaves the others."""
     n = v.shape[0]
     for i in prange(n):
         if depth[i] == 0.0:
             continue
-        if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i],
-                             rest_speed, 0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1])):
+        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+        rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
+        if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * bounce[i], rest_speed, rise,
+                             0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1])):
             flag[i] = True

@@ -46,16 +46,28 @@ reduced by μ_k times it. The normal correction is the push-out actually applied
 penetration: an overlap a soft particle already had at the substep's start is pushed out over
 several substeps, and a limit of μ × the whole overlap in every substep made friction grow as
 1/h (a soft box sliding at 2 m/s stopped after 0.44 m at 16 substeps per frame, 0.29 m at 64,
-and jumped backwards at 256; now 0.450 / 0.452 / 0.451 m, Coulomb's v²/2μg = 0.453 m). Ground
-bounce e: the position solve pushes out the penetration only; :func:`ground_restitution` then
-sets the normal velocity of contacts that approached faster than 2|g|h to e times the approach
-speed (and of slower, resting ones to 0), so the rebound does not depend on h and a push-out
-adds no energy; the normal velocity that pass adds carries its Coulomb friction too, so an
-impact's friction is μ × its whole normal impulse wherever in a substep it began. Pair contacts: a contact whose
-approach A = −n·(p − x) this substep is above the resting threshold 2|g|h² is pushed out by
-P + e(2A − P) instead of its penetration P: e = 0 stops it at the surface, e = 1 reflects the
-whole substep's motion, so it leaves with up to e times its approach speed. No division by a speed anywhere (the seed's σ
-filter divided by |v| and gave NaN at rest); resting contacts stay quiet.
+and jumped backwards at 256; now 0.450 / 0.452 / 0.451 m, Coulomb's v²/2μg = 0.453 m).
+
+Turning particles: a flat particle that turns while touching presses its rim into what it
+touches (its support along n grows). Contacts measure the overlap it already had with its shape
+of a substep ago (the one its last push-out used, :func:`.integrate.previous_shape_matrices`),
+so what the turn pressed in counts as motion of the substep and is pushed out at once, and the
+velocity passes keep the rate of the support's growth in the normal velocity (the speed the
+centre needs for its rim to stay on the surface). Otherwise the turn's overlap sat in the
+surface, relaxed slowly and charged to friction every substep, and the velocity pass stopped the
+centre, so the next substep pressed the rim in again: a soft box that landed while sliding
+stopped 1.3, 2.7, 5.3 mm shorter at each doubling of 64…1024 substeps; now within 0.2 mm.
+
+Ground bounce e: the position solve pushes out the penetration only; :func:`ground_restitution`
+then sets the normal velocity of contacts that approached faster than 2|g|h to e times the
+approach speed (and of slower, resting ones to 0), so the rebound does not depend on h and a
+push-out adds no energy; the normal velocity that pass adds carries its Coulomb friction too, so
+an impact's friction is μ × its whole normal impulse wherever in a substep it began. Pair
+contacts: a contact whose approach A = −n·(p − x) this substep is above the resting threshold
+2|g|h² is pushed out by P + e(2A − P) instead of its penetration P: e = 0 stops it at the
+surface, e = 1 reflects the whole substep's motion, so it leaves with up to e times its approach
+speed. No division by a speed anywhere (the seed's σ filter divided by |v| and gave NaN at
+rest); resting contacts stay quiet.
 """
 
 from __future__ import annotations
@@ -69,7 +81,8 @@ from .linalg import solve_sym3, support
 
 
 @parallel_kernel
-def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, relax, dp, depth, push):
+def ground_contacts(p, x, shape, shape_prev, inv_m, soft, skip, nx, ny, nz, height, relax, dp,
+                    depth, push):
     """Push particles above the plane; soft ones in place, those of pinned rigid bodies into dp
     (for the fit); ``skip``ped ones (unpinned rigid bodies) meet it in :mod:`.rigid_contacts`.
     ``depth`` gets each particle's penetration, ``push`` the normal correction applied (m)."""
@@ -79,27 +92,32 @@ def ground_contacts(p, x, shape, inv_m, soft, skip, nx, ny, nz, height, relax, d
         push[i] = 0.0
         if inv_m[i] == 0.0 or skip[i]:
             continue
-        depth[i], push[i] = plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax)
+        depth[i], push[i] = plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height,
+                                       relax)
 
 
 @parallel_kernel
 def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_bounce,
-                       ground_mu_s, ground_mu_k, rest_speed, flag):
+                       ground_mu_s, ground_mu_k, rest_speed, shape0, shape1, inv_h, flag):
     """Velocity pass after the position solve (Müller et al. 2020, §3.5): a particle in ground
     contact that approached with normal speed −ṽ_n > ``rest_speed`` (2|g|h) before the solve
     leaves with e·(−ṽ_n), one approaching slower (resting) with 0, whatever the push-out of the
     position solve gave it. So the rebound is e × the impact speed at any substep size, and
-    pushing out an old penetration adds no energy. The normal velocity this pass adds brings its
-    Coulomb friction with it (:func:`plane_restitution`). ``flag[i]`` marks changed particles
-    (rigid bodies take them into their velocity fit, see :mod:`.shape_matching`).
+    pushing out an old penetration adds no energy. A particle whose support along n grew this
+    substep (from ``shape0`` to ``shape1``: it turned) keeps that rate on top, the speed its
+    centre needs for its contact point to stay on the plane (set to 0, the next substep pressed
+    it in again and charged friction for it again). The normal velocity this pass adds brings
+    its Coulomb friction with it (:func:`plane_restitution`). ``flag[i]`` marks changed
+    particles (rigid bodies take them into their velocity fit, see :mod:`.shape_matching`).
     """
     n = v.shape[0]
     for i in prange(n):
         flag[i] = False
         if depth[i] == 0.0:
             continue
+        rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
         if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed,
-                             0.5 * (mu_s[i] + ground_mu_s), 0.5 * (mu_k[i] + ground_mu_k)):
+                             rise, 0.5 * (mu_s[i] + ground_mu_s), 0.5 * (mu_k[i] + ground_mu_k)):
             flag[i] = True
 
 
@@ -118,7 +136,7 @@ def ground_friction(p, x, dp, soft, push, mu_s, mu_k, nx, ny, nz, ground_mu_s, g
 # ------------------------------------------------------------------ one particle against one plane
 # Shared by the ground (one plane for all) and the mesh colliders (a plane per particle).
 @kernel
-def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
+def plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height, relax):
     """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
     particles move in place, rigid ones into ``dp`` (for the fit). Returns (depth, push): the
     penetration and the normal correction applied (both 0 if clear).
@@ -126,15 +144,18 @@ def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
     A soft particle's motion into the plane this substep is stopped fully, but a penetration it
     already had at the substep's start x only by the fraction ``relax``: pushed out at once, a
     body that starts inside the ground (or is pressed in by another) passes the push-out on to
-    its whole shape as a jump of penetration / h. The push, not the depth, is the contact's
-    normal impulse × h / m, so it is what friction is limited by."""
+    its whole shape as a jump of penetration / h. That old penetration is measured with the
+    particle's orientation of a substep ago (``shape_prev``, the one its last push-out used):
+    what the particle's turning has pressed into the plane since is the motion of its contact
+    point, pushed out at once (see the module docstring). The push, not the depth, is the
+    contact's normal impulse × h / m, so it is what friction is limited by."""
     sup = support(shape, i, nx, ny, nz)
     d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
     if d >= 0.0:
         return 0.0, 0.0
     pen = -d
     if soft[i]:
-        old = height + sup - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
+        old = height + support(shape_prev, i, nx, ny, nz) - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
         push = pen
         if old > 0.0:  # the residual (1 − relax)·old is the substep's target: idempotent
             push = max(pen - (1.0 - relax) * old, 0.0)
@@ -149,9 +170,10 @@ def plane_push(p, x, dp, shape, soft, i, nx, ny, nz, height, relax):
 
 
 @kernel
-def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, ms, mk):
+def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, rise, ms, mk):
     """Set particle i's normal velocity to −e × its approach speed before the solve (0 below
-    ``rest_speed``); returns False (and changes nothing) when it was not approaching.
+    ``rest_speed``) plus ``rise``, the rate its support along n grew (m/s, ≥ 0); returns False
+    (and changes nothing) when it was not approaching.
 
     The normal speed dv this adds is an impulse of the contact like the position solve's push,
     so Coulomb friction goes with it: the tangential velocity stops if below ms·dv, else drops
@@ -165,7 +187,7 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, ms, mk):
     if -vpre <= rest_speed:
         e = 0.0
     vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
-    dv = -e * vpre - vn
+    dv = -e * vpre + rise - vn
     v[i, 0] += dv * nx
     v[i, 1] += dv * ny
     v[i, 2] += dv * nz
@@ -745,7 +767,8 @@ def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance,
 
 @parallel_kernel
 def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, soft, bounce,
-                  mu_s, mu_k, rest_threshold, use_friction, self_relax, skip, counts, first, depth):
+                  mu_s, mu_k, rest_threshold, use_friction, self_relax, skip, counts, first, depth,
+                  shape_prev):
     """One Jacobi pass: the contact (and friction) correction of each particle from all its
     contacts, into ``out`` (the driver applies it and repeats: a particle wedged between
     several others, or a fast one against a wall of pinned particles, needs a few passes to
@@ -803,8 +826,9 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             weight = wi / (max(counts[i], 1) * wi + _partner_count(j, counts, skip) * contact_w[j])
             # resolve the substep's approach fully and an overlap already there at x only by
             # the fraction self_relax: the residual (1 − relax)·old is the substep's target
-            old = cand_h[i, c] - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1])
-                                  + nz * (x[i, 2] - x[j, 2]))
+            # (old with the shapes of a substep ago, as on the ground: see plane_push)
+            old = (support(shape_prev, i, nx, ny, nz) + support(shape_prev, j, nx, ny, nz)
+                   - (nx * (x[i, 0] - x[j, 0]) + ny * (x[i, 1] - x[j, 1]) + nz * (x[i, 2] - x[j, 2])))
             push = pen
             if old > 0.0:
                 push = max(pen - (1.0 - self_relax) * old, 0.0)
@@ -850,14 +874,15 @@ def apply_pair_corrections(p, dp, out, soft, first):
 
 @parallel_kernel
 def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, soft,
-                    bounce, rest_speed, skip, counts, out):
+                    bounce, rest_speed, skip, counts, shape0, shape1, inv_h, out):
     """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
     solve's push-out gives no speed.
 
     For each contact still closed at the end positions (gap below 1 % of the summed supports),
     the relative normal velocity after the solve, n·(v_i − v_j) (``v_snap``, a copy), is cut to
     its target: e × the approach speed for a contact that approached before the solve
-    (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not. Only
+    (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not, plus
+    the rate the pair's support H(n) grew this substep (``shape0`` → ``shape1``). Only
     a separation faster than the target is cut (a contact pushes, never pulls), particle i by
     w_i / (k_i w_i + k_j w_j) of it with the two sides' closed-contact ``counts`` (mass
     splitting, equal and opposite as in :func:`pair_contacts`), into ``out`` (then copied to v
@@ -889,6 +914,8 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
             target = un
             if un < 0.0:
                 target = 0.0 if -un <= rest_speed else -0.5 * (bounce[i] + bounce[j]) * un
+            target += max(support(shape1, i, nx, ny, nz) + support(shape1, j, nx, ny, nz)
+                          - support(shape0, i, nx, ny, nz) - support(shape0, j, nx, ny, nz), 0.0) * inv_h
             vn = (nx * (v_snap[i, 0] - v_snap[j, 0]) + ny * (v_snap[i, 1] - v_snap[j, 1])
                   + nz * (v_snap[i, 2] - v_snap[j, 2]))
             if vn > target:

@@ -106,6 +106,25 @@ def shape_matrices(q, radii, out):
 
 
 @parallel_kernel
+def previous_shape_matrices(q, omega, radii, h, out):
+    """out[i] = :func:`shape_matrices` at exp(−ω h)·q: the orientation a particle had one
+    substep ago (ω is the chord spin of that substep, so this is exact up to the damping that
+    acted on ω since). Contacts measure the overlap a particle already had with the shape its
+    last push-out used; what its turning has pressed in since is contact-point motion."""
+    n = q.shape[0]
+    for i in prange(n):
+        qw, qx, qy, qz = quat_rotate_exact(-omega[i, 0], -omega[i, 1], -omega[i, 2], h,
+                                           q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+        m00, m01, m02, m11, m12, m22 = shape_matrix(qw, qx, qy, qz, radii[i, 0], radii[i, 1], radii[i, 2])
+        out[i, 0] = m00
+        out[i, 1] = m01
+        out[i, 2] = m02
+        out[i, 3] = m11
+        out[i, 4] = m12
+        out[i, 5] = m22
+
+
+@parallel_kernel
 def face_normals(q, local, out):
     """out[i] = rot(q_i) local[i]: the particles' surface normals in world space (zero rows
     stay zero)."""

@@ -164,6 +164,15 @@ class Simulator:
         if (model.uses_ground or model.uses_pairs or model.uses_colliders or self.uses_damping
                 or model.uses_soft):
             self.shape = z((n, 6))
+        # the shapes of a substep ago and at the substep's end, for the contacts of particles
+        # that turn on their own (soft ones, pinned rigid bodies'; see contacts.plane_push and
+        # ground_restitution); unpinned rigid bodies meet contacts as bodies
+        self.uses_turning = bool((model.uses_ground or model.uses_pairs or model.uses_colliders)
+                                 and not model.planar_s.all())
+        if self.uses_turning:
+            self.shape_prev, self.shape_end = z((n, 6)), z((n, 6))
+        elif hasattr(self, "shape"):
+            self.shape_prev = self.shape_end = self.shape  # no particle of these contacts turns
         # per body: rotate in the prediction (see integrate.predict) about centre at spin
         self.spin_on = ~model.body_pinned
         self.spin_centre, self.spin = z((model.body_count, 3)), z((model.body_count, 3))
@@ -358,6 +367,8 @@ class Simulator:
         contacts = model.uses_ground or model.uses_pairs or model.uses_colliders
         if contacts or self.uses_damping or model.uses_soft:
             I.shape_matrices(q, model.radii_s, self.shape)
+        if self.uses_turning:
+            I.previous_shape_matrices(q, omega, model.radii_s, h, self.shape_prev)
         if model.uses_face_normals:
             I.face_normals(q, model.face_normal_s, self.face_n)
         self._body_spin()
@@ -438,7 +449,7 @@ class Simulator:
             if model.uses_ground:
                 g = model.ground
                 nx, ny, nz = self.ground_n
-                C.ground_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
+                C.ground_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s, model.planar_s,
                                   nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground,
                                   self.push_ground)
                 if s.iterations > 1:  # the velocity pass sees contacts of any iteration
@@ -447,7 +458,7 @@ class Simulator:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.push_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
             if model.uses_colliders:
-                CO.collider_contacts(p, x, self.shape, model.inv_m_s, model.soft_s, model.planar_s,
+                CO.collider_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s, model.planar_s,
                                      self.collider_plane, self.self_relax, self.dp,
                                      self.depth_colliders, self.push_colliders)
                 if s.iterations > 1:
@@ -464,7 +475,7 @@ class Simulator:
                                     self.cand_count, model.contact_w_s, model.body_s, model.soft_s,
                                     model.bounce_s, model.mu_s_s, model.mu_k_s, self.rest_threshold,
                                     model.uses_friction, self.self_relax, model.planar_s,
-                                    self.contact_count, k == 0, self.depth_pairs)
+                                    self.contact_count, k == 0, self.depth_pairs, self.shape_prev)
                     C.apply_pair_corrections(p, self.dp, self.pair_dp, model.soft_s, k == 0)
             if model.uses_rigid:
                 if not contacts:
@@ -481,6 +492,8 @@ class Simulator:
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre[:] = v
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
+        if self.uses_turning:
+            I.shape_matrices(q, model.radii_s, self.shape_end)
         if model.uses_ground or model.uses_colliders:
             self._ground_restitution()
         if model.uses_pairs:
@@ -492,7 +505,7 @@ class Simulator:
             C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
                               self.cand_h, self.cand_count, model.contact_w_s, model.soft_s,
                               model.bounce_s, self.rest_speed, model.planar_s,
-                              self.contact_count, v)
+                              self.contact_count, self.shape, self.shape_end, 1.0 / h, v)
         if model.uses_rigid_contacts:
             self._rigid_contact_velocities()
         if self.uses_damping:
@@ -603,14 +616,15 @@ class Simulator:
             g = model.ground
             C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, self.vel_mu_s,
                                  self.vel_mu_k, nx, ny, nz, g.bounce, self.vel_g_mu_s,
-                                 self.vel_g_mu_k, self.rest_speed, flag)
+                                 self.vel_g_mu_k, self.rest_speed, self.shape, self.shape_end,
+                                 1.0 / self.h, flag)
         else:
             flag[:] = False
         if model.uses_colliders:
             CO.collider_restitution(self.v, self.v_pre, self.seen_colliders, model.bounce_s,
                                     self.vel_mu_s, self.vel_mu_k, self.collider_plane,
-                                    self.collider_mu,
-                                    self.rest_speed, flag)
+                                    self.collider_mu, self.rest_speed, self.shape,
+                                    self.shape_end, 1.0 / self.h, flag)
         if not model.uses_rigid:
             return
         hit = np.logical_or.reduceat(flag, model.body_ptr_s[:-1]) & model.body_rigid
