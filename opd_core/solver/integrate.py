@@ -90,19 +90,23 @@ def update_velocities(x, v, q, omega, p, qp, inv_h):
             q[i, k] = qp[i, k] / nrm
 
 
+@kernel
+def _store_shape(out, i, qw, qx, qy, qz, ra, rb, rc):
+    m00, m01, m02, m11, m12, m22 = shape_matrix(qw, qx, qy, qz, ra, rb, rc)
+    out[i, 0] = m00
+    out[i, 1] = m01
+    out[i, 2] = m02
+    out[i, 3] = m11
+    out[i, 4] = m12
+    out[i, 5] = m22
+
+
 @parallel_kernel
 def shape_matrices(q, radii, out):
     """out[i] = R diag(a², b², c²) Rᵀ packed (6,): support distances for contacts."""
     n = q.shape[0]
     for i in prange(n):
-        m00, m01, m02, m11, m12, m22 = shape_matrix(q[i, 0], q[i, 1], q[i, 2], q[i, 3],
-                                                    radii[i, 0], radii[i, 1], radii[i, 2])
-        out[i, 0] = m00
-        out[i, 1] = m01
-        out[i, 2] = m02
-        out[i, 3] = m11
-        out[i, 4] = m12
-        out[i, 5] = m22
+        _store_shape(out, i, q[i, 0], q[i, 1], q[i, 2], q[i, 3], radii[i, 0], radii[i, 1], radii[i, 2])
 
 
 @parallel_kernel
@@ -115,13 +119,7 @@ def previous_shape_matrices(q, omega, radii, h, out):
     for i in prange(n):
         qw, qx, qy, qz = quat_rotate_exact(-omega[i, 0], -omega[i, 1], -omega[i, 2], h,
                                            q[i, 0], q[i, 1], q[i, 2], q[i, 3])
-        m00, m01, m02, m11, m12, m22 = shape_matrix(qw, qx, qy, qz, radii[i, 0], radii[i, 1], radii[i, 2])
-        out[i, 0] = m00
-        out[i, 1] = m01
-        out[i, 2] = m02
-        out[i, 3] = m11
-        out[i, 4] = m12
-        out[i, 5] = m22
+        _store_shape(out, i, qw, qx, qy, qz, radii[i, 0], radii[i, 1], radii[i, 2])
 
 
 @parallel_kernel
