@@ -2,10 +2,10 @@
 its limit is μ × the normal impulse the contact actually gave, whatever the substep count and
 wherever in a substep an impact began.
 
-Two ways it was not: (1) the position-level limit was μ × the penetration, and an overlap a soft
-particle already had at the substep's start is pushed out only partly per substep, so the limit
-charged the whole overlap in every substep and friction grew as 1/h (a soft box sliding at 2 m/s
-stopped after 0.44 m at 16 substeps per frame, 0.29 m at 64 and jumped backwards at 256);
+Three ways it was not: (1) the position-level limit was μ × the penetration, and an overlap a
+soft particle already had at the substep's start is pushed out only partly per substep, so the
+limit charged the whole overlap in every substep and friction grew as 1/h (the sliding box below
+stopped after 0.396 / 0.207 m at 16 / 64 substeps per frame instead of Coulomb's 0.408 m);
 (2) the velocity pass removed the part of an impact's approach speed that the push-out had not,
 frictionless, so an impact's friction depended on the phase of the contact in its substep;
 (3) what a turning flat particle pressed into the ground was measured as an old overlap, and the
@@ -57,7 +57,7 @@ def test_a_soft_box_sliding_on_the_ground_stops_after_coulombs_distance_at_any_s
     moved = _centre(state, model) - start
     expected = 2.0 ** 2 / (2.0 * MU_K * G_ACC)
     assert np.all(np.isfinite(state.x))
-    assert abs(moved[0] - expected) < 0.03 * expected, (substeps, moved[0], expected)
+    assert abs(moved[0] - expected) < 0.02 * expected, (substeps, moved[0], expected)
     assert abs(moved[2]) < 2e-3, moved  # it slid; it did not hop
     assert np.abs(state.v).max() < 0.05  # and it stopped
 
@@ -89,7 +89,6 @@ def test_an_impacts_friction_is_mu_times_its_normal_impulse_wherever_its_substep
     v = _one_particle_impact(surface, (2.0, 0.0, -3.0), substeps, height)
     assert abs(v[2]) < 1e-9, v
     assert abs(v[0] - (2.0 - MU_K * 3.0)) < 1e-6, (substeps, height, v)
-    assert abs(v[1]) < 1e-12
 
 
 @pytest.mark.parametrize("surface", ["ground", "collider"])

@@ -276,7 +276,9 @@ def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
 def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_speed, shape0, shape1,
                          inv_h, flag):
     """:func:`.contacts.ground_restitution` on each particle's collider plane (no collider
-    bounce: e = bounce/2). Sets ``flag[i]`` for changed particles and leaves the others."""
+    bounce: e = bounce/2; the rise of the support from ``shape0`` to ``shape1`` and Coulomb
+    friction on the added normal speed as there). Sets ``flag[i]`` for changed particles and
+    leaves the others."""
     n = v.shape[0]
     for i in prange(n):
         if depth[i] == 0.0:

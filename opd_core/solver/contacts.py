@@ -45,18 +45,21 @@ displacement of the substep is removed if it is below μ_s times the normal corr
 reduced by μ_k times it. The normal correction is the push-out actually applied, not the
 penetration: an overlap a soft particle already had at the substep's start is pushed out over
 several substeps, and a limit of μ × the whole overlap in every substep made friction grow as
-1/h (a soft box sliding at 2 m/s stopped after 0.44 m at 16 substeps per frame, 0.29 m at 64,
-and jumped backwards at 256; now 0.450 / 0.452 / 0.451 m, Coulomb's v²/2μg = 0.453 m).
+1/h (a 20 × 10 × 10 cm soft box sliding at 2 m/s with μ_k = 0.45 stopped after 0.44 m at 16
+substeps per frame, 0.29 m at 64, and jumped backwards at 256; now 0.450 / 0.452 / 0.451 m,
+Coulomb's v²/2μg = 0.453 m).
 
 Turning particles: a flat particle that turns while touching presses its rim into what it
-touches (its support along n grows). Contacts measure the overlap it already had with its shape
-of a substep ago (the one its last push-out used, :func:`.integrate.previous_shape_matrices`),
-so what the turn pressed in counts as motion of the substep and is pushed out at once, and the
-velocity passes keep the rate of the support's growth in the normal velocity (the speed the
-centre needs for its rim to stay on the surface). Otherwise the turn's overlap sat in the
-surface, relaxed slowly and charged to friction every substep, and the velocity pass stopped the
-centre, so the next substep pressed the rim in again: a soft box that landed while sliding
-stopped 1.3, 2.7, 5.3 mm shorter at each doubling of 64…1024 substeps; now within 0.2 mm.
+touches (its support along n grows). The ground, colliders and particle pairs measure the
+overlap it already had with its shape of a substep ago (the one its last push-out used,
+:func:`.integrate.previous_shape_matrices`), so what the turn pressed in counts as motion of the
+substep and is pushed out at once, and the velocity passes keep the rate of the support's growth
+in the normal velocity (the speed the centre needs for its rim to stay on the surface).
+Otherwise the turn's overlap sat in the surface, relaxed slowly and charged to friction every
+substep, and the velocity pass stopped the centre, so the next substep pressed the rim in again:
+a soft box that landed while sliding stopped 1.3, 2.7, 5.3 mm shorter at each doubling of
+64…1024 substeps; now within 0.2 mm. (A soft particle's rows against an unpinned rigid body,
+:mod:`.rigid_contacts`, still use the substep's start shapes.)
 
 Ground bounce e: the position solve pushes out the penetration only; :func:`ground_restitution`
 then sets the normal velocity of contacts that approached faster than 2|g|h to e times the
@@ -103,7 +106,8 @@ def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_b
     contact that approached with normal speed −ṽ_n > ``rest_speed`` (2|g|h) before the solve
     leaves with e·(−ṽ_n), one approaching slower (resting) with 0, whatever the push-out of the
     position solve gave it. So the rebound is e × the impact speed at any substep size, and
-    pushing out an old penetration adds no energy. A particle whose support along n grew this
+    pushing out an old penetration adds no energy (the rise below is the speed the rim needs,
+    not the push-out's). A particle whose support along n grew this
     substep (from ``shape0`` to ``shape1``: it turned) keeps that rate on top, the speed its
     centre needs for its contact point to stay on the plane (set to 0, the next substep pressed
     it in again and charged friction for it again). The normal velocity this pass adds brings

@@ -112,9 +112,11 @@ def shape_matrices(q, radii, out):
 @parallel_kernel
 def previous_shape_matrices(q, omega, radii, h, out):
     """out[i] = :func:`shape_matrices` at exp(−ω h)·q: the orientation a particle had one
-    substep ago (ω is the chord spin of that substep, so this is exact up to the damping that
-    acted on ω since). Contacts measure the overlap a particle already had with the shape its
-    last push-out used; what its turning has pressed in since is contact-point motion."""
+    substep ago. ω is the chord spin of that substep, so this is exact up to what changed ω
+    since (damping, a pinned rigid body's velocity refit; in a bake's first substep ω is the
+    initial spin). Computed from the state alone, so a resumed bake gets the same bits.
+    Contacts measure the overlap a particle already had with the shape its last push-out used;
+    what its turning has pressed in since is contact-point motion."""
     n = q.shape[0]
     for i in prange(n):
         qw, qx, qy, qz = quat_rotate_exact(-omega[i, 0], -omega[i, 1], -omega[i, 2], h,

@@ -449,18 +449,18 @@ class Simulator:
             if model.uses_ground:
                 g = model.ground
                 nx, ny, nz = self.ground_n
-                C.ground_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s, model.planar_s,
-                                  nx, ny, nz, g.height, self.self_relax, self.dp, self.depth_ground,
-                                  self.push_ground)
+                C.ground_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s,
+                                  model.planar_s, nx, ny, nz, g.height, self.self_relax, self.dp,
+                                  self.depth_ground, self.push_ground)
                 if s.iterations > 1:  # the velocity pass sees contacts of any iteration
                     np.maximum(self.seen_ground, self.depth_ground, out=self.seen_ground)
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.push_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
             if model.uses_colliders:
-                CO.collider_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s, model.planar_s,
-                                     self.collider_plane, self.self_relax, self.dp,
-                                     self.depth_colliders, self.push_colliders)
+                CO.collider_contacts(p, x, self.shape, self.shape_prev, model.inv_m_s, model.soft_s,
+                                     model.planar_s, self.collider_plane, self.self_relax,
+                                     self.dp, self.depth_colliders, self.push_colliders)
                 if s.iterations > 1:
                     np.maximum(self.seen_colliders, self.depth_colliders, out=self.seen_colliders)
                 if model.uses_friction:
@@ -492,7 +492,7 @@ class Simulator:
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre[:] = v
         I.update_velocities(x, v, q, omega, p, qp, 1.0 / h)
-        if self.uses_turning:
+        if self.uses_turning:  # (else shape_end is shape, which damping still needs)
             I.shape_matrices(q, model.radii_s, self.shape_end)
         if model.uses_ground or model.uses_colliders:
             self._ground_restitution()
