@@ -30,7 +30,6 @@ import numpy as np
 from ..errors import InputError
 from ..jit import kernel, parallel_kernel, prange
 from .contacts import plane_friction, plane_push, plane_restitution
-from .linalg import support
 
 #: Cell-triangle entries above which the triangle grid's cell is doubled (memory bound).
 MAX_GRID_ENTRIES = 1 << 22
@@ -283,8 +282,7 @@ def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_sp
     for i in prange(n):
         if depth[i] == 0.0:
             continue
-        nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
-        rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
-        if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * bounce[i], rest_speed, rise,
-                             0.5 * (mu_s[i] + mu[i, 0]), 0.5 * (mu_k[i] + mu[i, 1])):
+        if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i],
+                             rest_speed, shape0, shape1, inv_h, 0.5 * (mu_s[i] + mu[i, 0]),
+                             0.5 * (mu_k[i] + mu[i, 1])):
             flag[i] = True

@@ -119,9 +119,9 @@ def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_b
         flag[i] = False
         if depth[i] == 0.0:
             continue
-        rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
         if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed,
-                             rise, 0.5 * (mu_s[i] + ground_mu_s), 0.5 * (mu_k[i] + ground_mu_k)):
+                             shape0, shape1, inv_h, 0.5 * (mu_s[i] + ground_mu_s),
+                             0.5 * (mu_k[i] + ground_mu_k)):
             flag[i] = True
 
 
@@ -139,6 +139,14 @@ def ground_friction(p, x, dp, soft, push, mu_s, mu_k, nx, ny, nz, ground_mu_s, g
 
 # ------------------------------------------------------------------ one particle against one plane
 # Shared by the ground (one plane for all) and the mesh colliders (a plane per particle).
+@kernel
+def coulomb_cut(t, normal, ms, mk):
+    """Fraction of a tangential motion t (> 0) that Coulomb friction removes for a normal
+    correction ``normal`` (both as displacements or both as speeds): all of it below ms·normal
+    (static), else mk·normal of it."""
+    return 1.0 if t < ms * normal else min(mk * normal / t, 1.0)
+
+
 @kernel
 def plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height, relax):
     """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
@@ -174,10 +182,11 @@ def plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height, relax):
 
 
 @kernel
-def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, rise, ms, mk):
+def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, shape0, shape1, inv_h, ms, mk):
     """Set particle i's normal velocity to −e × its approach speed before the solve (0 below
-    ``rest_speed``) plus ``rise``, the rate its support along n grew (m/s, ≥ 0); returns False
-    (and changes nothing) when it was not approaching.
+    ``rest_speed``) plus the rate its support along n grew this substep (from ``shape0`` to
+    ``shape1``, × ``inv_h`` = 1/h; a shrinking support adds nothing); returns False (and changes
+    nothing) when it was not approaching.
 
     The normal speed dv this adds is an impulse of the contact like the position solve's push,
     so Coulomb friction goes with it: the tangential velocity stops if below ms·dv, else drops
@@ -190,6 +199,7 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, rise, ms, mk):
         return False
     if -vpre <= rest_speed:
         e = 0.0
+    rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
     vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
     dv = -e * vpre + rise - vn
     v[i, 0] += dv * nx
@@ -202,7 +212,7 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, rise, ms, mk):
         tz = v[i, 2] - vn * nz
         t = math.sqrt(tx * tx + ty * ty + tz * tz)
         if t > 0.0:
-            f = 1.0 if t < ms * dv else min(mk * dv / t, 1.0)
+            f = coulomb_cut(t, dv, ms, mk)
             v[i, 0] -= f * tx
             v[i, 1] -= f * ty
             v[i, 2] -= f * tz
@@ -228,10 +238,7 @@ def plane_friction(p, x, dp, soft, i, push, nx, ny, nz, ms, mk):
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
     if t == 0.0:
         return
-    if t < ms * push:
-        f = 1.0
-    else:
-        f = min(mk * push / t, 1.0)
+    f = coulomb_cut(t, push, ms, mk)
     if soft[i]:
         p[i, 0] -= f * tx
         p[i, 1] -= f * ty
@@ -854,7 +861,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
                 if t > 0.0:
                     ms = 0.5 * (mu_s[i] + mu_s[j])
                     mk = 0.5 * (mu_k[i] + mu_k[j])
-                    f = 1.0 if t < ms * normal else min(mk * normal / t, 1.0)
+                    f = coulomb_cut(t, normal, ms, mk)
                     sx -= weight * f * tx
                     sy -= weight * f * ty
                     sz -= weight * f * tz

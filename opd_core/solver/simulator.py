@@ -232,12 +232,6 @@ class Simulator:
             self.collider_margin = 0.1 * float(model.bound_s.mean())
         if model.uses_ground:
             self.ground_n = tuple(float(c) for c in model.ground.normal)
-        # Coulomb coefficients of the velocity pass (zeros: a frictionless scene's)
-        fr = model.uses_friction
-        self.vel_mu_s = model.mu_s_s if fr else z(n)
-        self.vel_mu_k = model.mu_k_s if fr else z(n)
-        self.vel_g_mu_s = float(model.ground.static_friction) if fr and model.uses_ground else 0.0
-        self.vel_g_mu_k = float(model.ground.dynamic_friction) if fr and model.uses_ground else 0.0
         if model.uses_ground or model.uses_colliders or model.uses_rigid_contacts or model.uses_pairs:
             self.v_pre = z((n, 3))
         if model.uses_ground or model.uses_colliders:
@@ -614,15 +608,15 @@ class Simulator:
         if model.uses_ground:
             nx, ny, nz = self.ground_n
             g = model.ground
-            C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, self.vel_mu_s,
-                                 self.vel_mu_k, nx, ny, nz, g.bounce, self.vel_g_mu_s,
-                                 self.vel_g_mu_k, self.rest_speed, self.shape, self.shape_end,
+            C.ground_restitution(self.v, self.v_pre, self.seen_ground, model.bounce_s, model.mu_s_s,
+                                 model.mu_k_s, nx, ny, nz, g.bounce, g.static_friction,
+                                 g.dynamic_friction, self.rest_speed, self.shape, self.shape_end,
                                  1.0 / self.h, flag)
         else:
             flag[:] = False
         if model.uses_colliders:
             CO.collider_restitution(self.v, self.v_pre, self.seen_colliders, model.bounce_s,
-                                    self.vel_mu_s, self.vel_mu_k, self.collider_plane,
+                                    model.mu_s_s, model.mu_k_s, self.collider_plane,
                                     self.collider_mu, self.rest_speed, self.shape,
                                     self.shape_end, 1.0 / self.h, flag)
         if not model.uses_rigid:
