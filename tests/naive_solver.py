@@ -365,15 +365,17 @@ class NaiveSolver:
                     p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                     qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
-    def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end):
-        """Soft particles' pair push-out gives no speed (contacts.pair_velocities)."""
+    def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end, pushed):
+        """Soft particles' pair push-out gives no speed (contacts.pair_velocities): the
+        contacts that ``pushed`` in the solve and are still closed."""
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
         snap = v.copy()
 
         def closed(i):
             return [(j, nrm, hs) for j, nrm, hs in pairs[i]
-                    if not (md.soft_s[i] and md.planar_s[j]) and nrm @ (x[i] - x[j]) - hs < 0.01 * hs]
+                    if not (md.soft_s[i] and md.planar_s[j]) and (i, j) in pushed
+                    and nrm @ (x[i] - x[j]) - hs < 0.01 * hs]
 
         counts = [0 if md.planar_s[i] else len(closed(i)) for i in range(md.particle_count)]
         for i in range(md.particle_count):
@@ -618,6 +620,7 @@ class NaiveSolver:
             self._soft_push = np.zeros((md.body_count, 6))
             contacts = (x, v, centre, quat, t0, q0, pre_v, pre_w, lam_c, pairs)
         lam = np.zeros((n, 3))
+        pushed = set()  # pair contacts (i, j) that pushed in the solve (the velocity pass's)
         for b in range(md.body_count):
             i0 = md.body_ptr_s[b]
             quat[b] = quat_multiply_np(qp[i0], quat_conjugate_np(md.q_rest_s[i0]))
@@ -708,6 +711,7 @@ class NaiveSolver:
                             if cval >= 0:
                                 continue
                             pen = -cval
+                            pushed.add((i, j))
                             kj = 1 if md.planar_s[j] else max(counts[j], 1)
                             weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
                             # overlap at the substep's start, with the shapes of a substep ago
@@ -749,7 +753,7 @@ class NaiveSolver:
         if md.uses_ground:
             self.restitution(x, v, v_pre, omega, depth, shapes, shapes_end)
         if md.uses_pairs:
-            self.pair_velocities(x, v, v_pre, pairs, shapes, shapes_end)
+            self.pair_velocities(x, v, v_pre, pairs, shapes, shapes_end, pushed)
         if contacts is not None:
             self.rigid_contact_velocities(x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w,
                                           lam_c, pairs)

@@ -305,6 +305,42 @@ def test_no_tunnelling_between_bodies_at_20_m_per_s(soft):
     assert np.abs(state.x[model.object_slice(0)] - wall.x).max() < 1e-12  # pinned wall
 
 
+def test_touching_bodies_part_freely_when_their_contact_does_not_push():
+    # two soft boxes stretched 1.2× along x, 0.1 mm apart face to face, no gravity: each
+    # contracts, so the facing particles part. A contact that does not push must not touch the
+    # velocities: box a moves exactly as it does alone. (The velocity pass used to cut every
+    # pair within 1 % of touching back to its separation speed before the solve: the faces,
+    # 40.1 mm apart after contracting at 16 substeps per frame, were 46 mm apart after 12 frames
+    # at 64 substeps and 236 mm at 256, the boxes flying apart.)
+    spacing, stretch, gap = 0.1, 1.2, 1e-4
+    a = G.box(3, 2, 2, spacing)
+    right_a = 0.1 + stretch * 0.1  # a's stretched right face (rest centre x = 0.1)
+    centre_b = right_a + spacing + gap + stretch * 0.1
+    b = G.box(3, 2, 2, spacing, (centre_b - 0.1, 0.0, 0.0))
+    s = SolverSettings(gravity=(0.0, 0.0, 0.0), substeps=64)
+    mat = Material(stiffness=0.5, damping=0.0, self_collision=False)
+
+    def stretched(model, centres):
+        state = State.rest(model)
+        for k, c in enumerate(centres):
+            sl = model.object_slice(k)
+            state.x[sl, 0] = c + stretch * (state.x[sl, 0] - c)
+        return state
+
+    both = Model.build([a, b], [mat, mat], s)
+    alone = Model.build([a], [mat], s)
+    st_both, st_alone = stretched(both, [0.1, centre_b]), stretched(alone, [0.1])
+    sim_both, sim_alone = Simulator(both, s), Simulator(alone, s)
+    xa = both.object_slice(0)
+    facing = np.isclose(a.x[:, 0], 0.2)
+    start = st_both.x[xa][facing, 0].copy()
+    for f in range(12):
+        sim_both.step(st_both, f)
+        sim_alone.step(st_alone, f)
+        assert np.abs(st_both.x[xa] - st_alone.x).max() < 1e-12, f"frame {f}"
+    assert start.mean() - st_alone.x[facing, 0].mean() > 5e-3  # it did contract (by ~12 mm)
+
+
 def test_flat_ellipsoids_meeting_off_axis_collide():
     # two flat discs (1 cm thick, 10 cm radius) side by side, b 1 cm above a's top and 15 cm
     # to the side: the centre line is nearly horizontal, where the discs' radius is 10 cm, so

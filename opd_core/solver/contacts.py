@@ -759,16 +759,20 @@ def rigid_deviation(x, x_ref, body_s, centre, centre_ref, rot, mask, out):
 
 
 @parallel_kernel
-def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance, out):
+def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance, seen,
+                   only_seen, out):
     """Number of closed pair contacts of each particle: gap n·(p_i − p_j) − H below
-    ``tolerance`` × H, leaving out a soft particle's contacts with ``skip``ped ones (see
-    :func:`pair_contacts`); 0 for ``skip``ped particles (their body's pass counts them)."""
+    ``tolerance`` × H (and, with ``only_seen``, pushed in the substep's position solve:
+    ``seen`` > 0, see :func:`pair_contacts`), leaving out a soft particle's contacts with
+    ``skip``ped ones; 0 for ``skip``ped particles (their body's pass counts them)."""
     for i in prange(p.shape[0]):
         k = 0
         if not skip[i]:
             for c in range(cand_count[i]):
                 j = cand_j[i, c]
                 if skip[j] and soft[i]:
+                    continue
+                if only_seen and seen[i, c] == 0.0:
                     continue
                 gap = _pair_gap(p, i, j, c, cand_n, cand_h)
                 if gap < tolerance * cand_h[i, c]:
@@ -779,11 +783,13 @@ def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance,
 @parallel_kernel
 def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body_s, soft, bounce,
                   mu_s, mu_k, rest_threshold, use_friction, self_relax, skip, counts, first, depth,
-                  shape_prev):
+                  shape_prev, seen, fresh):
     """One Jacobi pass: the contact (and friction) correction of each particle from all its
     contacts, into ``out`` (the driver applies it and repeats: a particle wedged between
     several others, or a fast one against a wall of pinned particles, needs a few passes to
-    resolve them all, not their mean). ``depth`` records the deepest penetration when ``first``.
+    resolve them all, not their mean). ``depth`` records the deepest penetration when ``first``;
+    ``seen[i, c]`` the deepest penetration of each contact over the substep's passes (reset when
+    ``fresh``, the substep's first pass): the contacts :func:`pair_velocities` may cut.
 
     Jacobi between particles with mass splitting (Tonge et al. 2012), the same for both sides
     of a pair: each particle's mass is split over its k closed contacts (``counts``, from
@@ -818,6 +824,9 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
         out[i, 2] = 0.0
         if first:
             depth[i] = 0.0
+        if fresh:
+            for c in range(cand_count[i]):
+                seen[i, c] = 0.0
         if wi == 0.0 or cand_count[i] == 0 or skip[i]:
             continue
         sx = 0.0
@@ -834,6 +843,7 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             pen = -C
             if first:
                 depth[i] = max(depth[i], pen)
+            seen[i, c] = max(seen[i, c], pen)
             weight = wi / (max(counts[i], 1) * wi + _partner_count(j, counts, skip) * contact_w[j])
             # resolve the substep's approach fully and an overlap already there at x only by
             # the fraction self_relax: the residual (1 − relax)·old is the substep's target
@@ -885,12 +895,13 @@ def apply_pair_corrections(p, dp, out, soft, first):
 
 @parallel_kernel
 def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, soft,
-                    bounce, rest_speed, skip, counts, shape0, shape1, inv_h, out):
+                    bounce, rest_speed, skip, counts, shape0, shape1, inv_h, seen, out):
     """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
     solve's push-out gives no speed.
 
-    For each contact still closed at the end positions (gap below 1 % of the summed supports),
-    the relative normal velocity after the solve, n·(v_i − v_j) (``v_snap``, a copy), is cut to
+    For each contact that pushed in the position solve (``seen``, from :func:`pair_contacts`)
+    and is still closed at the end positions (gap below 1 % of the summed supports), the
+    relative normal velocity after the solve, n·(v_i − v_j) (``v_snap``, a copy), is cut to
     its target: e × the approach speed for a contact that approached before the solve
     (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not, plus
     the rate the pair's support H(n) grew this substep (``shape0`` → ``shape1``). Only
@@ -900,7 +911,13 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
     by the driver). It only removes speed, so it cannot add energy: an overlap pushed out in
     one short substep used to leave at overlap / h and fire a rigid body off a soft one. A soft
     particle's contacts with ``skip``ped ones (unpinned rigid bodies) are left out: the body's
-    pass pushes both sides, and a cut on one side only would not conserve momentum."""
+    pass pushes both sides, and a cut on one side only would not conserve momentum.
+
+    Only contacts that pushed: a pair merely touching (within the 1 %) while the shape matching
+    drives it apart was held at its old separation speed every substep, so it could part only
+    by the solve's h² of motion per substep — the finer the substeps, the longer it stuck (a
+    bunny's particle at its rebound was held 2 ms and then snapped off at 1 m/s, later at every
+    doubling of 1024…4096 substeps per frame, and the drop did not converge)."""
     n = x.shape[0]
     for i in prange(n):
         out[i, 0] = v_snap[i, 0]
@@ -917,6 +934,8 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
             if skip[j] and soft[i]:
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
+            if seen[i, c] == 0.0:  # it did not push: the speed is the shape matching's
+                continue
             gap = _pair_gap(x, i, j, c, cand_n, cand_h)
             if not gap < 0.01 * cand_h[i, c]:
                 continue

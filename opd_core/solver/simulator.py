@@ -188,6 +188,9 @@ class Simulator:
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
             self.cand_gap = z((n, cap))
+            # deepest penetration of each contact in the substep's position solve (the ones
+            # the velocity pass may cut)
+            self.cand_seen = z((n, cap))
             self.cand_keep = np.zeros((n, cap), dtype=np.bool_)
             self.cand_count = np.zeros(n, dtype=np.int64)
             self.contact_count = np.zeros(n, dtype=np.int64)
@@ -412,7 +415,7 @@ class Simulator:
             # warm start each body's rotation from its predicted orientation exp(ωh)·q: the
             # extraction then only has to find the small residual, and spin is not lost
             SM.body_orientations(qp, model.body_ptr_s, self._q_rest_conj_first, self.body_quat)
-        for _ in range(s.iterations):
+        for iteration in range(s.iterations):
             if model.uses_soft:
                 SM.ellipsoid_moments(qp, model.q_rest_s, model.radii_s, model.cluster_w_s,
                                      model.soft_s, self.moments)
@@ -464,12 +467,14 @@ class Simulator:
             if model.uses_pairs:
                 for k in range(CONTACT_PASSES):
                     C.contact_counts(p, self.cand_j, self.cand_n, self.cand_h, self.cand_count,
-                                     model.soft_s, model.planar_s, 0.0, self.contact_count)
+                                     model.soft_s, model.planar_s, 0.0, self.cand_seen, False,
+                                     self.contact_count)
                     C.pair_contacts(p, x, self.pair_dp, self.cand_j, self.cand_n, self.cand_h,
                                     self.cand_count, model.contact_w_s, model.body_s, model.soft_s,
                                     model.bounce_s, model.mu_s_s, model.mu_k_s, self.rest_threshold,
                                     model.uses_friction, self.self_relax, model.planar_s,
-                                    self.contact_count, k == 0, self.depth_pairs, self.shape_prev)
+                                    self.contact_count, k == 0, self.depth_pairs, self.shape_prev,
+                                    self.cand_seen, k == 0 and iteration == 0)
                     C.apply_pair_corrections(p, self.dp, self.pair_dp, model.soft_s, k == 0)
             if model.uses_rigid:
                 if not contacts:
@@ -495,11 +500,13 @@ class Simulator:
             # which then sees the particles' final velocities)
             self.v_other[:] = v
             C.contact_counts(x, self.cand_j, self.cand_n, self.cand_h, self.cand_count,
-                             model.soft_s, model.planar_s, 0.01, self.contact_count)
+                             model.soft_s, model.planar_s, 0.01, self.cand_seen, True,
+                             self.contact_count)
             C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
                               self.cand_h, self.cand_count, model.contact_w_s, model.soft_s,
                               model.bounce_s, self.rest_speed, model.planar_s,
-                              self.contact_count, self.shape, self.shape_end, 1.0 / h, v)
+                              self.contact_count, self.shape, self.shape_end, 1.0 / h,
+                              self.cand_seen, v)
         if model.uses_rigid_contacts:
             self._rigid_contact_velocities()
         if self.uses_damping:
