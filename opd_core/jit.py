@@ -7,6 +7,16 @@
   compile ``isnan``/``isfinite`` checks away, which would blind the stability guard. It also
   leaves out ``reassoc`` so the order of floating-point sums is the one written in the source:
   results stay bit-identical between the serial and parallel kernels and across thread counts.
+  And it leaves out ``contract`` and ``arcp``, whose results depend on what LLVM sees around an
+  operation: with ``contract`` a multiply and an add were fused into one rounding or not
+  depending on the inlining, which differs between kernels compiled in this process and kernels
+  loaded from the cache, so a user's first bake (and a bake resumed from a checkpoint in a new
+  process) differed from a rerun by ~1e-16 m after a few frames (``arcp``'s reciprocals depend on
+  the visible uses of a divisor the same way). Cost, ``bench/bench_step.py --sizes 1000 10000
+  --soft``, medians of 3 alternated runs on 2 shared cores, step time against the old flags:
+  10k particles rigid −2 %, soft at stiffness 0.999 +2 %, 0.5 +9 %, 0.5 with self contacts
+  +7 %; 1k within ±3 % except rigid (0.33 → 0.56 ms, but the fastest runs equal, 0.32 / 0.33
+  ms). Runs of the same code differ by up to 50 % here.
 - ``parallel=True`` only on drivers that own a ``prange``; leaf kernels are serial and
   ``nogil``.
 
@@ -39,7 +49,7 @@ def _prefer_passive_openmp() -> None:
 
 _prefer_passive_openmp()
 
-FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})
+FASTMATH = frozenset({"nsz", "afn"})
 
 #: Serial leaf kernel.
 kernel = numba.njit(cache=True, nogil=True, fastmath=set(FASTMATH))

@@ -1,4 +1,5 @@
-"""Bit-identical results for NUMBA_NUM_THREADS = 1 and 2, and stages that are never compiled."""
+"""Bit-identical results for NUMBA_NUM_THREADS = 1 and 2 and for freshly compiled and cached
+kernels, and stages that are never compiled."""
 
 from __future__ import annotations
 
@@ -9,6 +10,15 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# the end of every scene script: the final state's hash and the thread count
+HASH = r"""
+h = hashlib.sha256()
+for a in (state.x, state.v, state.q, state.omega):
+    h.update(np.ascontiguousarray(a).tobytes())
+import numba
+print(json.dumps({{"hash": h.hexdigest(), "threads": numba.get_num_threads()}}))
+"""
 
 SCENE = r"""
 import hashlib, json, sys
@@ -27,18 +37,13 @@ import opd_core.solver.simulator as S
 S.SERIAL_BELOW = 0  # really use every thread, even on this small scene
 for f in range(6):
     sim.step(state, f)
-h = hashlib.sha256()
-for a in (state.x, state.v, state.q, state.omega):
-    h.update(np.ascontiguousarray(a).tobytes())
-import numba
-print(json.dumps({{"hash": h.hexdigest(), "threads": numba.get_num_threads()}}))
-"""
+""" + HASH
 
 
-def _run(code, threads):
-    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+def _run(code, threads, **env_extra):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), **env_extra)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=300)
+                         timeout=900)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -48,6 +53,41 @@ def test_bit_identical_for_one_and_two_threads():
     one, two = _run(code, 1), _run(code, 2)
     assert one["threads"] == 1 and two["threads"] == 2
     assert one["hash"] == two["hash"]
+
+
+SLIDE = r"""
+import hashlib, json, sys
+sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
+import numpy as np
+import solver_graphs as G
+from opd_core.solver import *
+# a soft box (jittered ellipsoids) drops onto a board tilted 11.5 deg above the ground
+soft = G.jittered(G.box(6, 6, 3, 0.05, (0, 0, 0.3)), seed=2)
+c, s = np.cos(0.2), np.sin(0.2)
+board = np.array([[-0.6, -0.6, 0], [0.6, -0.6, 0], [0.6, 0.6, 0], [-0.6, 0.6, 0]])
+board = board @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]).T + [0.1, 0.1, 0.15]
+settings = SolverSettings(substeps=6)
+model = Model.build([soft], [Material(stiffness=0.3, damping=0.1)], settings, ground=Ground(),
+                    colliders=[Collider(board, [[0, 1, 2], [0, 2, 3]])])
+state = State.rest(model)
+sim = Simulator(model, settings)
+for f in range(14):
+    sim.step(state, f)
+""" + HASH
+
+
+def test_bit_identical_whether_kernels_were_just_compiled_or_loaded_from_the_cache(tmp_path):
+    # A user's first bake compiles the kernels, later ones load them from numba's cache. With
+    # fastmath's ``contract`` the two gave different round-off (multiply-adds fused across
+    # inlined calls when compiled, ~1e-16 m after a few frames), so a first bake, or a bake
+    # resumed from a checkpoint in a new process, differed from a rerun in the last bits (this
+    # scene: different hashes after 14 frames).
+    code = SLIDE.format(root=str(ROOT), tests=str(ROOT / "tests"))
+    cache = str(tmp_path / "numba")
+    fresh = _run(code, 2, NUMBA_CACHE_DIR=cache)
+    cached = _run(code, 2, NUMBA_CACHE_DIR=cache)
+    shared = _run(code, 2)  # the suite's cache, however it was filled
+    assert fresh["hash"] == cached["hash"] == shared["hash"]
 
 
 UNUSED = r"""
