@@ -711,7 +711,6 @@ class NaiveSolver:
                             if cval >= 0:
                                 continue
                             pen = -cval
-                            pushed.add((i, j))
                             kj = 1 if md.planar_s[j] else max(counts[j], 1)
                             weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
                             # overlap at the substep's start, with the shapes of a substep ago
@@ -722,6 +721,8 @@ class NaiveSolver:
                             un = u @ nrm
                             if -un > self.rest_threshold:
                                 push += max(0.5 * (md.bounce_s[i] + md.bounce_s[j]) * (-2 * un - pen), 0.0)
+                            if push > 0:
+                                pushed.add((i, j))
                             corr = push * nrm
                             if md.uses_friction and md.body_s[i] != md.body_s[j]:
                                 tan = u - un * nrm

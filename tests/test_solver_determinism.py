@@ -11,13 +11,20 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# the end of every scene script: the final state's hash and the thread count
+# the end of every scene script: the final state's hash, the thread count and how many
+# kernels numba compiled (cache misses) or loaded from its cache (hits)
 HASH = r"""
 h = hashlib.sha256()
 for a in (state.x, state.v, state.q, state.omega):
     h.update(np.ascontiguousarray(a).tobytes())
 import numba
-print(json.dumps({{"hash": h.hexdigest(), "threads": numba.get_num_threads()}}))
+from numba.core.registry import CPUDispatcher
+kernels = {{id(f): f for name, mod in list(sys.modules.items()) if name.startswith("opd_core")
+           for f in vars(mod).values() if isinstance(f, CPUDispatcher)}}.values()
+hits = sum(sum(f.stats.cache_hits.values()) for f in kernels)
+misses = sum(sum(f.stats.cache_misses.values()) for f in kernels)
+print(json.dumps({{"hash": h.hexdigest(), "threads": numba.get_num_threads(), "cache_hits": hits,
+                  "cache_misses": misses}}))
 """
 
 SCENE = r"""
@@ -87,6 +94,8 @@ def test_bit_identical_whether_kernels_were_just_compiled_or_loaded_from_the_cac
     fresh = _run(code, 2, NUMBA_CACHE_DIR=cache)
     cached = _run(code, 2, NUMBA_CACHE_DIR=cache)
     shared = _run(code, 2)  # the suite's cache, however it was filled
+    assert fresh["cache_misses"] > 0  # compiled ...
+    assert cached["cache_misses"] == 0 and cached["cache_hits"] > 0  # ... and loaded
     assert fresh["hash"] == cached["hash"] == shared["hash"]
 
 

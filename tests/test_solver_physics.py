@@ -331,6 +331,10 @@ def test_touching_bodies_part_freely_when_their_contact_does_not_push():
     alone = Model.build([a], [mat], s)
     st_both, st_alone = stretched(both, [0.1, centre_b]), stretched(alone, [0.1])
     sim_both, sim_alone = Simulator(both, s), Simulator(alone, s)
+    probe = Simulator(both, s)  # one substep: the facing particles are contact candidates
+    probe._load(stretched(both, [0.1, centre_b]))
+    probe._substep(0.0, 0)
+    assert probe.cand_count.sum() >= 2 * 4  # the 2 × 2 facing pairs, from both sides
     xa = both.object_slice(0)
     facing = np.isclose(a.x[:, 0], 0.2)
     start = st_both.x[xa][facing, 0].copy()

@@ -788,8 +788,9 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
     contacts, into ``out`` (the driver applies it and repeats: a particle wedged between
     several others, or a fast one against a wall of pinned particles, needs a few passes to
     resolve them all, not their mean). ``depth`` records the deepest penetration when ``first``;
-    ``seen[i, c]`` the deepest penetration of each contact over the substep's passes (reset when
-    ``fresh``, the substep's first pass): the contacts :func:`pair_velocities` may cut.
+    ``seen[i, c]`` the largest push of each contact over the substep's passes (reset when
+    ``fresh``, the substep's first pass): the contacts that pushed, which :func:`pair_velocities`
+    may cut.
 
     Jacobi between particles with mass splitting (Tonge et al. 2012), the same for both sides
     of a pair: each particle's mass is split over its k closed contacts (``counts``, from
@@ -843,7 +844,6 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             pen = -C
             if first:
                 depth[i] = max(depth[i], pen)
-            seen[i, c] = max(seen[i, c], pen)
             weight = wi / (max(counts[i], 1) * wi + _partner_count(j, counts, skip) * contact_w[j])
             # resolve the substep's approach fully and an overlap already there at x only by
             # the fraction self_relax: the residual (1 − relax)·old is the substep's target
@@ -860,6 +860,9 @@ def pair_contacts(p, x, out, cand_j, cand_n, cand_h, cand_count, contact_w, body
             un = ux * nx + uy * ny + uz * nz
             if -un > rest_threshold:
                 push += max(0.5 * (bounce[i] + bounce[j]) * (-2.0 * un - pen), 0.0)
+            # (an old overlap that the shape matching is already opening faster than relax
+            # gets no push: it is not the push-out's speed, so the velocity pass leaves it)
+            seen[i, c] = max(seen[i, c], push)
             sx += weight * push * nx
             sy += weight * push * ny
             sz += weight * push * nz

@@ -188,8 +188,8 @@ class Simulator:
             self.cand_n = z((n, cap, 3))
             self.cand_h = z((n, cap))
             self.cand_gap = z((n, cap))
-            # deepest penetration of each contact in the substep's position solve (the ones
-            # the velocity pass may cut)
+            # largest push of each pair contact in the substep's position solve (the velocity
+            # pass cuts only contacts that pushed)
             self.cand_seen = z((n, cap))
             self.cand_keep = np.zeros((n, cap), dtype=np.bool_)
             self.cand_count = np.zeros(n, dtype=np.int64)
