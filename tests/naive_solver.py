@@ -659,7 +659,7 @@ class NaiveSolver:
                     lam[i] += dl
                     p[i] += dl
             dp = np.zeros((n, 3))
-            depth = np.zeros(n) if _ == 0 else depth  # the deepest over the iterations
+            pushed_g = np.zeros(n) if _ == 0 else pushed_g  # the largest push over the iterations
             if md.uses_ground:
                 gr = md.ground
                 nrm = np.asarray(gr.normal)
@@ -670,11 +670,11 @@ class NaiveSolver:
                     if d >= 0:
                         continue
                     pen = -d
-                    depth[i] = max(depth[i], pen)
                     push = pen
                     old = gr.height + support(shapes_prev[i], nrm) - nrm @ x[i]
                     if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
                         push = max(pen - (1.0 - self.self_relax) * old, 0.0)
+                    pushed_g[i] = max(pushed_g[i], push)
                     corr = push * nrm
                     if md.uses_friction:
                         disp = p[i] + corr - x[i]
@@ -752,7 +752,7 @@ class NaiveSolver:
         q[:] = qp / np.linalg.norm(qp, axis=1, keepdims=True)
         shapes_end = [shape_matrix(q[i], md.radii_s[i]) for i in range(n)]
         if md.uses_ground:
-            self.restitution(x, v, v_pre, omega, depth, shapes, shapes_end)
+            self.restitution(x, v, v_pre, omega, pushed_g, shapes, shapes_end)
         if md.uses_pairs:
             self.pair_velocities(x, v, v_pre, pairs, shapes, shapes_end, pushed)
         if contacts is not None:
@@ -783,8 +783,9 @@ class NaiveSolver:
                     v[i] += k * (vc + np.cross(om, r[t]) - v[i])
                     omega[i] += k * (om - omega[i])
 
-    def restitution(self, x, v, v_pre, omega, depth, shapes, shapes_end):
-        """Velocity-level ground restitution; rigid bodies refit their velocity to it."""
+    def restitution(self, x, v, v_pre, omega, pushed, shapes, shapes_end):
+        """Velocity-level ground restitution of the particles the ground ``pushed``; rigid bodies
+        refit their velocity to it."""
         from opd_core.solver.simulator import VELOCITY_FIT_WEIGHT
 
         md = self.model
@@ -792,7 +793,7 @@ class NaiveSolver:
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
         flag = np.zeros(md.particle_count, dtype=bool)
         for i in range(md.particle_count):
-            if depth[i] == 0.0:
+            if pushed[i] == 0.0:
                 continue
             vpre = nrm @ v_pre[i]
             if not vpre < 0.0:

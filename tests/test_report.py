@@ -196,8 +196,8 @@ def test_unconverged_reference_is_reported(tmp_path):
     result = run_report(_small_scene(), tmp_path, settings, progress=said.append)
     assert not result.converged and result.recommendation is None
     assert "NOT converged" in format_table(result)
-    # it made the reference finer twice before it gave up: each time the check became the
-    # reference and a run twice as fine its check
+    # it made the reference finer REFERENCE_REFINEMENTS times before it gave up: each time
+    # the check became the reference and a run twice as fine its check
     from opd_core.report.run import REFERENCE_REFINEMENTS
 
     first = int(said[0].split()[1].split("s")[0])  # "reference 64s×1i and check ..."

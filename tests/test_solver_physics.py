@@ -345,6 +345,33 @@ def test_touching_bodies_part_freely_when_their_contact_does_not_push():
     assert start.mean() - st_alone.x[facing, 0].mean() > 5e-3  # it did contract (by ~12 mm)
 
 
+@pytest.mark.parametrize("substeps", [64, 256])
+def test_a_body_lifting_off_the_ground_is_not_held_by_its_old_penetration(substeps):
+    # a soft box stretched 1.2× upwards, its bottom layer 2 mm inside the ground, no friction:
+    # it contracts, and its bottom layer lifts off faster than the old penetration relaxes. The
+    # ground gives that no push, so the velocity pass must leave it: after a frame the bottom
+    # layer is as high as the same box's in the air. (The pass used to act on every penetrating
+    # particle and set its speed to 0: the bottom layer stayed 0.0 mm above the ground at 64
+    # substeps per frame and −0.78 mm at 256, and jumped off later, instead of 9.3 mm.)
+    spacing, stretch, pen = 0.1, 1.2, 2e-3
+    box = G.box(3, 3, 3, spacing)
+    bottom = np.isclose(box.x[:, 2], 0.0)
+    s = SolverSettings(substeps=substeps)
+    mat = Material(stiffness=0.5, damping=0.0, self_collision=False, static_friction=0.0,
+                   dynamic_friction=0.0)
+    heights = []
+    for ground in (Ground(), None):
+        model = Model.build([box], [mat], s, ground=ground)
+        state = State.rest(model)
+        z = 0.1 + stretch * (state.x[:, 2] - 0.1)
+        state.x[:, 2] = z + (spacing / 2 - pen) - z.min()
+        run(model, state, 1, s)
+        heights.append(state.x[bottom, 2].mean() - spacing / 2)
+    on_ground, in_air = heights
+    assert in_air > 5e-3  # it does lift (by ~9 mm)
+    assert abs(on_ground - in_air) < 1e-4
+
+
 def test_flat_ellipsoids_meeting_off_axis_collide():
     # two flat discs (1 cm thick, 10 cm radius) side by side, b 1 cm above a's top and 15 cm
     # to the side: the centre line is nearly horizontal, where the discs' radius is 10 cm, so

@@ -42,8 +42,11 @@ from .plot import write_plot
 from .runner import PreparedScene, prepare_scene, run_setting
 
 
-#: Times an unconverged reference is made twice as fine before the report gives up on it.
-REFERENCE_REFINEMENTS = 2
+#: Times an unconverged reference is made twice as fine before the report gives up on it
+#: (three: scenes with friction after an impact converge more slowly than first order at fine
+#: substeps, and ``bunny_drop`` needs its reference at 2048 substeps, checked at 4096; each
+#: refinement costs one run twice as fine, and only scenes that need it pay).
+REFERENCE_REFINEMENTS = 3
 
 
 @dataclass(frozen=True)

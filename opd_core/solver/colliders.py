@@ -272,15 +272,15 @@ def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
 
 
 @parallel_kernel
-def collider_restitution(v, v_pre, depth, bounce, mu_s, mu_k, plane, mu, rest_speed, shape0, shape1,
+def collider_restitution(v, v_pre, push, bounce, mu_s, mu_k, plane, mu, rest_speed, shape0, shape1,
                          inv_h, flag):
-    """:func:`.contacts.ground_restitution` on each particle's collider plane (no collider
-    bounce: e = bounce/2; the rise of the support from ``shape0`` to ``shape1`` and Coulomb
-    friction on the added normal speed as there). Sets ``flag[i]`` for changed particles and
-    leaves the others."""
+    """:func:`.contacts.ground_restitution` on each particle's collider plane, for the particles
+    it pushed (``push`` > 0; no collider bounce: e = bounce/2; the rise of the support from
+    ``shape0`` to ``shape1`` and Coulomb friction on the added normal speed as there). Sets
+    ``flag[i]`` for changed particles and leaves the others."""
     n = v.shape[0]
     for i in prange(n):
-        if depth[i] == 0.0:
+        if push[i] == 0.0:
             continue
         if plane_restitution(v, v_pre, i, plane[i, 0], plane[i, 1], plane[i, 2], 0.5 * bounce[i],
                              rest_speed, shape0, shape1, inv_h, 0.5 * (mu_s[i] + mu[i, 0]),

@@ -62,8 +62,8 @@ a soft box that landed while sliding stopped 1.3, 2.7, 5.3 mm shorter at each do
 :mod:`.rigid_contacts`, still use the substep's start shapes.)
 
 Ground bounce e: the position solve pushes out the penetration only; :func:`ground_restitution`
-then sets the normal velocity of contacts that approached faster than 2|g|h to e times the
-approach speed (and of slower, resting ones to 0), so the rebound does not depend on h and a
+then sets the normal velocity of the contacts it pushed that approached faster than 2|g|h to e
+times the approach speed (and of slower, resting ones to 0), so the rebound does not depend on h and a
 push-out adds no energy; the normal velocity that pass adds carries its Coulomb friction too, so
 an impact's friction is μ × its whole normal impulse wherever in a substep it began. Pair
 contacts: a contact whose approach A = −n·(p − x) this substep is above the resting threshold
@@ -100,10 +100,13 @@ def ground_contacts(p, x, shape, shape_prev, inv_m, soft, skip, nx, ny, nz, heig
 
 
 @parallel_kernel
-def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_bounce,
+def ground_restitution(v, v_pre, push, bounce, mu_s, mu_k, nx, ny, nz, ground_bounce,
                        ground_mu_s, ground_mu_k, rest_speed, shape0, shape1, inv_h, flag):
-    """Velocity pass after the position solve (Müller et al. 2020, §3.5): a particle in ground
-    contact that approached with normal speed −ṽ_n > ``rest_speed`` (2|g|h) before the solve
+    """Velocity pass after the position solve (Müller et al. 2020, §3.5): a particle that the
+    ground pushed in the solve (``push`` > 0: a penetration the shape matching is already
+    opening faster than it relaxes is not the push-out's, and cutting its speed held it in the
+    ground, more the finer the substeps) and that approached with normal speed
+    −ṽ_n > ``rest_speed`` (2|g|h) before the solve
     leaves with e·(−ṽ_n), one approaching slower (resting) with 0, whatever the push-out of the
     position solve gave it. So the rebound is e × the impact speed at any substep size, and
     pushing out an old penetration adds no energy (the rise below is the speed the rim needs,
@@ -117,7 +120,7 @@ def ground_restitution(v, v_pre, depth, bounce, mu_s, mu_k, nx, ny, nz, ground_b
     n = v.shape[0]
     for i in prange(n):
         flag[i] = False
-        if depth[i] == 0.0:
+        if push[i] == 0.0:
             continue
         if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground_bounce), rest_speed,
                              shape0, shape1, inv_h, 0.5 * (mu_s[i] + ground_mu_s),

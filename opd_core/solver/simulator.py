@@ -150,12 +150,14 @@ class Simulator:
         self.depth_ground, self.depth_pairs = z(n), z(n)
         self.depth_colliders = z(n)
         self.push_ground, self.push_colliders = z(n), z(n)
-        # deepest contact of each particle over the substep's iterations (for the velocity
-        # pass; with one iteration the same array as the iteration's depth)
+        # largest push of each particle over the substep's iterations: the velocity pass acts
+        # on the contacts that pushed (one whose old overlap the shape matching opens faster
+        # than it relaxes gets none: its speed is not the push-out's); with one iteration the
+        # same array as the iteration's push
         if self.settings.iterations > 1:
             self.seen_ground, self.seen_colliders = z(n), z(n)
         else:
-            self.seen_ground, self.seen_colliders = self.depth_ground, self.depth_colliders
+            self.seen_ground, self.seen_colliders = self.push_ground, self.push_colliders
         self.residual = z(n)
         if model.uses_soft:
             self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
@@ -450,7 +452,7 @@ class Simulator:
                                   model.planar_s, nx, ny, nz, g.height, self.self_relax, self.dp,
                                   self.depth_ground, self.push_ground)
                 if s.iterations > 1:  # the velocity pass sees contacts of any iteration
-                    np.maximum(self.seen_ground, self.depth_ground, out=self.seen_ground)
+                    np.maximum(self.seen_ground, self.push_ground, out=self.seen_ground)
                 if model.uses_friction:
                     C.ground_friction(p, x, self.dp, model.soft_s, self.push_ground, model.mu_s_s,
                                       model.mu_k_s, nx, ny, nz, g.static_friction, g.dynamic_friction)
@@ -459,7 +461,7 @@ class Simulator:
                                      model.planar_s, self.collider_plane, self.self_relax,
                                      self.dp, self.depth_colliders, self.push_colliders)
                 if s.iterations > 1:
-                    np.maximum(self.seen_colliders, self.depth_colliders, out=self.seen_colliders)
+                    np.maximum(self.seen_colliders, self.push_colliders, out=self.seen_colliders)
                 if model.uses_friction:
                     CO.collider_friction(p, x, self.dp, model.soft_s, self.push_colliders,
                                          model.mu_s_s, model.mu_k_s, self.collider_plane,
