@@ -368,6 +368,8 @@ class NaiveSolver:
     def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end, pushed):
         """Soft particles' pair push-out gives no speed (contacts.pair_velocities): the
         contacts that ``pushed`` in the solve and are still closed."""
+        from opd_core.solver.simulator import VELOCITY_CONTACT_TOLERANCE
+
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
         snap = v.copy()
@@ -375,7 +377,7 @@ class NaiveSolver:
         def closed(i):
             return [(j, nrm, hs) for j, nrm, hs in pairs[i]
                     if not (md.soft_s[i] and md.planar_s[j]) and (i, j) in pushed
-                    and nrm @ (x[i] - x[j]) - hs < 0.01 * hs]
+                    and nrm @ (x[i] - x[j]) - hs < VELOCITY_CONTACT_TOLERANCE * hs]
 
         counts = [0 if md.planar_s[i] else len(closed(i)) for i in range(md.particle_count)]
         for i in range(md.particle_count):

@@ -772,15 +772,22 @@ def contact_counts(p, cand_j, cand_n, cand_h, cand_count, soft, skip, tolerance,
         k = 0
         if not skip[i]:
             for c in range(cand_count[i]):
-                j = cand_j[i, c]
-                if skip[j] and soft[i]:
-                    continue
-                if only_seen and seen[i, c] == 0.0:
-                    continue
-                gap = _pair_gap(p, i, j, c, cand_n, cand_h)
-                if gap < tolerance * cand_h[i, c]:
+                if _closed(p, i, c, cand_j[i, c], cand_n, cand_h, soft, skip, tolerance, seen,
+                           only_seen):
                     k += 1
         out[i] = k
+
+
+@kernel
+def _closed(pos, i, c, j, cand_n, cand_h, soft, skip, tolerance, seen, only_seen):
+    """Whether particle i's pair contact c with j counts as closed at ``pos``: the one test of
+    :func:`contact_counts` and the contacts :func:`pair_velocities` acts on, so the mass
+    splitting counts exactly the contacts that are cut."""
+    if skip[j] and soft[i]:
+        return False
+    if only_seen and seen[i, c] == 0.0:
+        return False
+    return _pair_gap(pos, i, j, c, cand_n, cand_h) < tolerance * cand_h[i, c]
 
 
 @parallel_kernel
@@ -901,12 +908,13 @@ def apply_pair_corrections(p, dp, out, soft, first):
 
 @parallel_kernel
 def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, contact_w, soft,
-                    bounce, rest_speed, skip, counts, shape0, shape1, inv_h, seen, out):
+                    bounce, rest_speed, skip, counts, shape0, shape1, inv_h, seen, tolerance,
+                    out):
     """Velocity pass of the pair contacts of particles (not ``skip``ped ones): the position
     solve's push-out gives no speed.
 
     For each contact that pushed in the position solve (``seen``, from :func:`pair_contacts`)
-    and is still closed at the end positions (gap below 1 % of the summed supports), the
+    and is still closed at the end positions (gap below ``tolerance`` × the summed supports), the
     relative normal velocity after the solve, n·(v_i − v_j) (``v_snap``, a copy), is cut to
     its target: e × the approach speed for a contact that approached before the solve
     (``v_pre``; 0 below ``rest_speed``), the separation speed it had for one that did not, plus
@@ -937,14 +945,10 @@ def pair_velocities(x, v, v_pre, v_snap, cand_j, cand_n, cand_h, cand_count, con
         sz = 0.0
         for c in range(cand_count[i]):
             j = cand_j[i, c]
-            if skip[j] and soft[i]:
+            # pushed in the solve (else its speed is the shape matching's) and still closed
+            if not _closed(x, i, c, j, cand_n, cand_h, soft, skip, tolerance, seen, True):
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-            if seen[i, c] == 0.0:  # it did not push: the speed is the shape matching's
-                continue
-            gap = _pair_gap(x, i, j, c, cand_n, cand_h)
-            if not gap < 0.01 * cand_h[i, c]:
-                continue
             un = (nx * (v_pre[i, 0] - v_pre[j, 0]) + ny * (v_pre[i, 1] - v_pre[j, 1])
                   + nz * (v_pre[i, 2] - v_pre[j, 2]))
             target = un

@@ -90,6 +90,9 @@ RIGID_POSITION_SWEEPS = 4
 #: particle between several others resolves them all, not their mean (one pass let a soft
 #: bullet at 20 m/s through a wall of pinned particles and Ducks into each other).
 CONTACT_PASSES = 4
+#: A pair contact counts as closed in the velocity pass (its cut and its mass splitting) while
+#: its gap at the substep's end is below this fraction of the summed supports.
+VELOCITY_CONTACT_TOLERANCE = 0.01
 from .settings import SolverSettings, compliance_ratio, damping_per_substep
 from .state import State
 
@@ -502,13 +505,13 @@ class Simulator:
             # which then sees the particles' final velocities)
             self.v_other[:] = v
             C.contact_counts(x, self.cand_j, self.cand_n, self.cand_h, self.cand_count,
-                             model.soft_s, model.planar_s, 0.01, self.cand_seen, True,
-                             self.contact_count)
+                             model.soft_s, model.planar_s, VELOCITY_CONTACT_TOLERANCE,
+                             self.cand_seen, True, self.contact_count)
             C.pair_velocities(x, v, self.v_pre, self.v_other, self.cand_j, self.cand_n,
                               self.cand_h, self.cand_count, model.contact_w_s, model.soft_s,
                               model.bounce_s, self.rest_speed, model.planar_s,
                               self.contact_count, self.shape, self.shape_end, 1.0 / h,
-                              self.cand_seen, v)
+                              self.cand_seen, VELOCITY_CONTACT_TOLERANCE, v)
         if model.uses_rigid_contacts:
             self._rigid_contact_velocities()
         if self.uses_damping:
