@@ -73,7 +73,7 @@ else:
     model = Model.build([a, b], [Material(stiffness=0.3, damping=0.1), Material(stiffness=1.0)],
                         ground=Ground(), pins={{0: [0]}})
 sim = Simulator(model)
-print(json.dumps({{"compile_seconds": sim.compile(), "stages": [k for k, v in sim.stages().items() if v]}}))
+print(json.dumps({{"compile_seconds": sim.compile(), "stages": sim.stage_names()}}))
 """
 
 

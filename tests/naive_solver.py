@@ -65,7 +65,7 @@ def face_blend(n, face_a, face_b):
     """The Minkowski normal n (a → b) leaned towards a's face normal and minus b's, each
     weighted by its agreement with n (1 within 20°, 0 beyond 40°, linear in the cosine), by
     the larger weight."""
-    from opd_core.solver.contacts import FACE_COS_FULL, FACE_COS_NONE
+    from opd_core.solver.pair_search import FACE_COS_FULL, FACE_COS_NONE
 
     def weight(f):
         if not f @ f > 0:
@@ -93,7 +93,7 @@ class NaiveSolver:
                               zip(model.body_damping, model.body_rigid, model.body_reference_step,
                                   model.body_stiffness)])
         self.rest_threshold = 2.0 * np.linalg.norm(settings.gravity) * self.h**2
-        from opd_core.solver.simulator import SELF_RELAX, SELF_RELAX_STEP
+        from opd_core.solver.contacts import SELF_RELAX, SELF_RELAX_STEP
 
         self.self_relax = 1.0 - (1.0 - SELF_RELAX) ** (self.h / SELF_RELAX_STEP)  # a rate
 
@@ -106,7 +106,7 @@ class NaiveSolver:
         """Weighted rigid fit of the rigid (or the soft) bodies: pinned particles, and for rigid
         bodies touching ones, weigh 1e6 × the body's mass."""
         from opd_core.solver.model import HEAVY
-        from opd_core.solver.simulator import SOFT_PIN_WEIGHT
+        from opd_core.solver.stages.soft import SOFT_PIN_WEIGHT
 
         md = self.model
         for b in range(md.body_count):
@@ -127,7 +127,7 @@ class NaiveSolver:
                             for i in idx)
             else:  # a soft body's particles with their own current rotations
                 a = a + sum(ellipsoid_moment(qp[i], md.q_rest_s[i], md.radii_s[i], md.m_s[i]) for i in idx)
-            from opd_core.solver.simulator import BODY_ROTATION_ITERATIONS
+            from opd_core.solver.stages.soft import BODY_ROTATION_ITERATIONS
 
             sweeps = self.s.rotation_iterations * (1 if rigid else BODY_ROTATION_ITERATIONS)
             quat[b] = extract_rotation(a, quat[b], sweeps)
@@ -192,7 +192,7 @@ class NaiveSolver:
     def rigid_contacts(self, p, qp, x, v, centre, quat, t0, q0, pre_v, pre_w, lam, pairs):
         """Jacobi passes of normal and static-friction corrections (rigid_contacts); between
         passes every rigid particle moves to its body's new pose."""
-        from opd_core.solver.simulator import RIGID_POSITION_SWEEPS
+        from opd_core.solver.stages.rigid import RIGID_POSITION_SWEEPS
 
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
@@ -201,7 +201,7 @@ class NaiveSolver:
         g_imp = self._row_impulse = {}
         for _sweep in range(RIGID_POSITION_SWEEPS):
             for b in range(md.body_count):
-                if not md.body_planar[b]:
+                if not md.body_unpinned_rigid[b]:
                     continue
                 idx = range(md.body_ptr_s[b], md.body_ptr_s[b + 1])
                 inv_i = self._inv_inertia(b, quat)
@@ -216,7 +216,7 @@ class NaiveSolver:
                             if old > 0:
                                 pen -= (1.0 - self.self_relax) * old
                         if pen > 0:
-                            if j >= 0 and not md.soft_s[j] and md.body_planar[md.body_s[j]]:
+                            if j >= 0 and not md.soft_s[j] and md.body_unpinned_rigid[md.body_s[j]]:
                                 # the partner body's generalized inverse mass at the contact
                                 # point, with its rotation at the substep's start
                                 bo = md.body_s[j]
@@ -286,7 +286,7 @@ class NaiveSolver:
                             g_imp[(i, row)] = g_imp.get((i, row), np.zeros(3)) + f
             if md.uses_inter_body:
                 for i in range(md.particle_count):
-                    if md.planar_s[i]:
+                    if md.unpinned_rigid_s[i]:
                         b = md.body_s[i]
                         p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                         qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
@@ -299,7 +299,7 @@ class NaiveSolver:
         md = self.model
         lev = np.full(md.body_count, -1)
         for b in range(md.body_count):
-            if not md.body_planar[b]:
+            if not md.body_unpinned_rigid[b]:
                 continue
             for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
                 if lam[i, 0] > 0:
@@ -316,7 +316,7 @@ class NaiveSolver:
                 for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
                     for c, (j, _n, _h) in enumerate(pairs[i] if pairs is not None else []):
                         bo = md.body_s[j]
-                        if not md.body_planar[bo] or bo == b:
+                        if not md.body_unpinned_rigid[bo] or bo == b:
                             continue
                         mirror = [m for m, (k, _n2, _h2) in enumerate(pairs[j]) if k == i]
                         closed = lam[i, 2 + c] > 0 or bool(mirror and lam[j, 2 + mirror[0]] > 0)
@@ -327,7 +327,7 @@ class NaiveSolver:
 
     def shock_positions(self, p, qp, centre, quat, pairs):
         """Bottom up, each body pushed out of the static supports and the bodies below it."""
-        from opd_core.solver.simulator import SHOCK_SWEEPS
+        from opd_core.solver.stages.rigid import SHOCK_SWEEPS
 
         md, lev = self.model, self._levels
         top = int(lev.max()) if len(lev) else 0
@@ -347,9 +347,9 @@ class NaiveSolver:
                                 bo = md.body_s[j]
                                 if md.soft_s[j]:
                                     continue
-                                if md.body_planar[bo] and not (0 <= lev[bo] < level):
+                                if md.body_unpinned_rigid[bo] and not (0 <= lev[bo] < level):
                                     continue
-                                if not md.body_planar[bo] and md.contact_w_s[j] != 0:
+                                if not md.body_unpinned_rigid[bo] and md.contact_w_s[j] != 0:
                                     continue
                             r, c = self._lever(b, i, centre, quat, nrm)
                             pen = level_ - nrm @ c
@@ -368,7 +368,7 @@ class NaiveSolver:
     def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end, pushed):
         """Soft particles' pair push-out gives no speed (contacts.pair_velocities): the
         contacts that ``pushed`` in the solve and are still closed."""
-        from opd_core.solver.simulator import VELOCITY_CONTACT_TOLERANCE
+        from opd_core.solver.stages.pairs import VELOCITY_CONTACT_TOLERANCE
 
         md = self.model
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
@@ -376,13 +376,13 @@ class NaiveSolver:
 
         def closed(i):
             return [(j, nrm, hs) for j, nrm, hs in pairs[i]
-                    if not (md.soft_s[i] and md.planar_s[j]) and (i, j) in pushed
+                    if not (md.soft_s[i] and md.unpinned_rigid_s[j]) and (i, j) in pushed
                     and nrm @ (x[i] - x[j]) - hs < VELOCITY_CONTACT_TOLERANCE * hs]
 
-        counts = [0 if md.planar_s[i] else len(closed(i)) for i in range(md.particle_count)]
+        counts = [0 if md.unpinned_rigid_s[i] else len(closed(i)) for i in range(md.particle_count)]
         for i in range(md.particle_count):
             wi = md.contact_w_s[i]
-            if wi == 0 or md.planar_s[i] or not pairs[i]:
+            if wi == 0 or md.unpinned_rigid_s[i] or not pairs[i]:
                 continue
             total = np.zeros(3)
             for j, nrm, hs in closed(i):
@@ -393,7 +393,7 @@ class NaiveSolver:
                               - support(shapes[i], nrm) - support(shapes[j], nrm), 0.0) / self.h
                 vn = nrm @ (snap[i] - snap[j])
                 if vn > target:
-                    kj = 1 if md.planar_s[j] else max(counts[j], 1)
+                    kj = 1 if md.unpinned_rigid_s[j] else max(counts[j], 1)
                     total += (target - vn) * wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j]) * nrm
             v[i] = snap[i] + total
 
@@ -401,11 +401,11 @@ class NaiveSolver:
         """Sequential impulses over all rigid bodies' contacts (Gauss–Seidel, body by body):
         restitution and Coulomb friction; a contact between two rigid bodies is listed once
         (by its lower particle) and gives both bodies equal and opposite impulses."""
-        from opd_core.solver.simulator import RIGID_VELOCITY_SWEEPS
+        from opd_core.solver.stages.rigid import RIGID_VELOCITY_SWEEPS
 
         md, h = self.model, self.h
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * h
-        active = md.body_planar
+        active = md.body_unpinned_rigid
         listed, touched = [], set()
         for b in range(md.body_count):
             if not active[b]:
@@ -487,7 +487,7 @@ class NaiveSolver:
             for entry in listed:
                 solve(*entry)
         # shock propagation: level by level from the ground up, the lower side held
-        from opd_core.solver.simulator import SHOCK_SWEEPS
+        from opd_core.solver.stages.rigid import SHOCK_SWEEPS
 
         lev = self._levels if md.uses_inter_body else None
         top = int(lev.max()) if lev is not None and len(lev) else 0
@@ -651,7 +651,7 @@ class NaiveSolver:
                              for k in self.members(i)]
                     b = md.body_s[i]
                     body_goal = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
-                    from opd_core.solver.simulator import BODY_GOAL_WEIGHT as wb
+                    from opd_core.solver.stages.soft import BODY_GOAL_WEIGHT as wb
 
                     cons = p[i] - ((1.0 - wb) * np.mean(goals, axis=0) + wb * body_goal)
                     qp[i] = quat_multiply_np(qs[i], md.q_rest_s[i])
@@ -666,7 +666,7 @@ class NaiveSolver:
                 gr = md.ground
                 nrm = np.asarray(gr.normal)
                 for i in range(n):
-                    if md.inv_m_s[i] == 0.0 or md.planar_s[i]:
+                    if md.inv_m_s[i] == 0.0 or md.unpinned_rigid_s[i]:
                         continue
                     d = nrm @ p[i] - gr.height - support(shapes[i], nrm)
                     if d >= 0:
@@ -691,20 +691,20 @@ class NaiveSolver:
                     else:
                         dp[i] += corr
             if md.uses_pairs:
-                from opd_core.solver.simulator import CONTACT_PASSES
+                from opd_core.solver.stages.pairs import CONTACT_PASSES
 
                 for pass_ in range(CONTACT_PASSES):  # Jacobi passes, applied in between
                     add = np.zeros((n, 3))
 
                     def handled(i, j):  # a soft particle's contacts with an unpinned rigid body
-                        return md.soft_s[i] and md.planar_s[j]
+                        return md.soft_s[i] and md.unpinned_rigid_s[j]
 
-                    counts = [0 if md.planar_s[i] else
+                    counts = [0 if md.unpinned_rigid_s[i] else
                               sum(1 for j, nrm, hs in pairs[i] if not handled(i, j) and nrm @ (p[i] - p[j]) - hs < 0)
                               for i in range(n)]
                     for i in range(n):
                         wi = md.contact_w_s[i]
-                        if wi == 0.0 or md.planar_s[i]:
+                        if wi == 0.0 or md.unpinned_rigid_s[i]:
                             continue
                         for j, nrm, hs in pairs[i]:
                             if handled(i, j):
@@ -713,7 +713,7 @@ class NaiveSolver:
                             if cval >= 0:
                                 continue
                             pen = -cval
-                            kj = 1 if md.planar_s[j] else max(counts[j], 1)
+                            kj = 1 if md.unpinned_rigid_s[j] else max(counts[j], 1)
                             weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
                             # overlap at the substep's start, with the shapes of a substep ago
                             old = support(shapes_prev[i], nrm) + support(shapes_prev[j], nrm) - nrm @ (x[i] - x[j])
@@ -788,7 +788,7 @@ class NaiveSolver:
     def restitution(self, x, v, v_pre, omega, pushed, shapes, shapes_end):
         """Velocity-level ground restitution of the particles the ground ``pushed``; rigid bodies
         refit their velocity to it."""
-        from opd_core.solver.simulator import VELOCITY_FIT_WEIGHT
+        from opd_core.solver.stages.planes import VELOCITY_FIT_WEIGHT
 
         md = self.model
         nrm = np.asarray(md.ground.normal)

@@ -224,8 +224,7 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
     from its body's rigid motion; while a body deforms fast the grid is scanned directly) give
     every substep exactly the candidates that rescanning the hash grid gives: a soft ball
     dropped on the ground and squashed, a second one landing on it."""
-    import opd_core.solver.contacts as C
-    from opd_core.solver.simulator import SELF_EXCLUSION
+    from opd_core.solver import pair_search as PS
 
     a = moved(G.ball(0.1, 0.03), (0.0, 0.0, 0.15))
     b = moved(G.ball(0.08, 0.03), (0.05, 0.0, 0.4))
@@ -233,35 +232,34 @@ def test_self_contact_lists_find_what_a_full_scan_finds():
     model = Model.build([a, b], [Material(stiffness=0.05), Material(stiffness=0.2)], s, ground=Ground())
     sim = Simulator(model, s)
     state = State.rest(model)
+    search = next(stage for stage in sim.stages if isinstance(stage, PS.PairSearch))
+    table = search.table
     reused, checks, selfs = [0], [0], [0]
-    find = sim._find_pairs
+    find = search.search
 
-    def checked():
-        lost = find()
-        reused[0] += sim._lists_valid and sim._list_age > 0
-        got = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
-               for i in range(model.particle_count)]
+    def candidates():
+        return [sorted(zip(table.j[i, :table.count[i]], map(tuple, table.n[i, :table.count[i]])))
+                for i in range(model.particle_count)]
+
+    def checked(x, v, shape, h):
+        lost = find(x, v, shape, h)
+        reused[0] += search.lists_valid and search.list_age > 0
+        got = candidates()
         # the same substep by a full rescan of the grid (no lists)
         bound = float(model.bound_s.max())
-        dev = np.sqrt(C.max_velocity_deviation(sim.v, model.m_s))
-        C.build_grid(sim.x, 1.0 / (2 * bound + 2 * dev * sim.h + sim.contact_margin), sim.grid_mask,
-                     sim.grid_cells, sim.grid_keys, sim.grid_starts, sim.grid_order)
-        C.find_contacts(sim.x, sim.v, sim.shape, model.bound_s, sim.grid_cells, sim.grid_keys,
-                        sim.grid_starts, sim.grid_order, sim.grid_mask, model.body_s,
-                        model.self_collision_s, sim.active, model.nbr_ptr_s, model.nbr_idx_s,
-                        model.x_rest_s, model.inv_m_s, sim.h, sim.contact_margin, 4, SELF_EXCLUSION,
-                        sim.self_j, sim.self_count, False, True, sim.face_n,
-                        model.uses_face_normals, sim.cand_j, sim.cand_n, sim.cand_h,
-                        sim.cand_gap, sim.cand_count, sim.overflow)
-        want = [sorted(zip(sim.cand_j[i, :sim.cand_count[i]], map(tuple, sim.cand_n[i, :sim.cand_count[i]])))
-                for i in range(model.particle_count)]
-        assert got == want
+        dev = np.sqrt(PS.max_velocity_deviation(v, model.m_s))
+        PS.build_grid(x, 1.0 / (2 * bound + 2 * dev * h + search.margin), search.grid)
+        PS.find_contacts(x, v, shape, search.face_n, search.uses_faces, search.particles,
+                         search.active, search.graph, search.grid, search.lists, False, True, h,
+                         search.margin, PS.NORMAL_ITERATIONS, PS.SELF_EXCLUSION, table,
+                         search.overflow)
+        assert got == candidates()
         checks[0] += 1
         selfs[0] += sum(model.body_s[j] == model.body_s[i] for i in range(model.particle_count)
                         for j, _n in got[i])
         return lost
 
-    sim._find_pairs = checked
+    search.search = checked
     for f in range(24):
         sim.step(state, f)
     assert checks[0] == 24 * 4
@@ -281,12 +279,13 @@ def test_full_contact_tables_stay_symmetric():
     sim = Simulator(model, s)
     state = State.rest(model, velocity=[[0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
     messages = []
+    table = sim.work.pairs
     for f in range(12):
         stats = sim.step(state, f)
         messages += stats.guard_events
         for i in range(model.particle_count):
-            for j in sim.cand_j[i, :sim.cand_count[i]]:
-                assert i in sim.cand_j[j, :sim.cand_count[j]], (f, i, j)
+            for j in table.j[i, :table.count[i]]:
+                assert i in table.j[j, :table.count[j]], (f, i, j)
     assert messages and all("raise contact_capacity" in m for m in messages)
     assert np.all(np.isfinite(state.x))
 
@@ -332,9 +331,9 @@ def test_touching_bodies_part_freely_when_their_contact_does_not_push():
     st_both, st_alone = stretched(both, [0.1, centre_b]), stretched(alone, [0.1])
     sim_both, sim_alone = Simulator(both, s), Simulator(alone, s)
     probe = Simulator(both, s)  # one substep: the facing particles are contact candidates
-    probe._load(stretched(both, [0.1, centre_b]))
-    probe._substep(0.0, 0)
-    assert probe.cand_count.sum() >= 2 * 4  # the 2 × 2 facing pairs, from both sides
+    probe.work.load(stretched(both, [0.1, centre_b]))
+    probe._substep(0.0)
+    assert probe.work.pairs.count.sum() >= 2 * 4  # the 2 × 2 facing pairs, from both sides
     xa = both.object_slice(0)
     facing = np.isclose(a.x[:, 0], 0.2)
     start = st_both.x[xa][facing, 0].copy()
@@ -655,7 +654,7 @@ def test_face_blend_is_continuous_and_exact_on_a_face():
     """The contact normal between two bodies' particles is a continuous function of the
     Minkowski normal (picking the best-agreeing face normal jumped by 15° where a's and −b's
     agreed equally), and it is a's face normal itself when only that one is near."""
-    from opd_core.solver.contacts import face_blend
+    from opd_core.solver.pair_search import face_blend
 
     tilt = np.radians(30.0)
     face_n = np.array([[0.0, 0.0, 1.0], [-np.sin(tilt), 0.0, -np.cos(tilt)]])  # −b: 30° from a

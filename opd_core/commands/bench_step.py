@@ -101,7 +101,7 @@ def run_bench(graph, steps=300, dt=0.00333, substeps=1, iterations=1, stiffness=
         "rms_neighbor_change": neighbor_change(state.x, edges, rest),
         "min_support_z": float(support_z(state.x, state.q, dropped.radii).min()),
         "finite": bool(finite and np.all(np.isfinite(state.x))),
-        "stages": [k for k, v in sim.stages().items() if v],
+        "stages": sim.stage_names(),
     }
 
 

@@ -22,6 +22,7 @@ any speed (speculative contact). A particle touches one collider face at a time 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -30,9 +31,15 @@ import numpy as np
 from ..errors import InputError
 from ..jit import kernel, parallel_kernel, prange
 from .contacts import plane_friction, plane_push, plane_restitution
+from .records import PlaneTable
 
 #: Cell-triangle entries above which the triangle grid's cell is doubled (memory bound).
 MAX_GRID_ENTRIES = 1 << 22
+
+TriangleGrid = namedtuple("TriangleGrid", "tris normals mu_s mu_k inv_cell mask starts entries")
+TriangleGrid.__doc__ = """The colliders' triangles binned in a hashed uniform grid: corners (T, 9),
+unit normals (T, 3), friction (T,) and (T,), 1 / cell size, table mask, bucket starts and the
+triangle of each entry (:func:`build_triangle_grid`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,8 +107,8 @@ def _hash_np(c: np.ndarray, mask: int) -> np.ndarray:
     return h & mask
 
 
-def build_triangle_grid(colliders: Sequence[Collider], bound: float) -> dict:
-    """Triangles (T, 9), per-triangle friction, unit normals, and the hashed uniform grid."""
+def build_triangle_grid(colliders: Sequence[Collider], bound: float) -> TriangleGrid:
+    """The :class:`TriangleGrid` of the colliders' triangles, cells of twice ``bound``."""
     tris = np.concatenate([c.vertices[c.faces].reshape(-1, 9) for c in colliders])
     mu_s = np.concatenate([np.full(c.faces.shape[0], c.static_friction) for c in colliders])
     mu_k = np.concatenate([np.full(c.faces.shape[0], c.dynamic_friction) for c in colliders])
@@ -135,11 +142,8 @@ def build_triangle_grid(colliders: Sequence[Collider], bound: float) -> dict:
     order = np.argsort(keys, kind="stable")
     starts = np.zeros(table + 1, dtype=np.int64)
     np.cumsum(np.bincount(keys, minlength=table), out=starts[1:])
-    return {
-        "tris": np.ascontiguousarray(tris), "normals": np.ascontiguousarray(nrm),
-        "mu_s": mu_s, "mu_k": mu_k, "inv_cell": 1.0 / cell, "mask": mask,
-        "starts": starts, "entries": np.ascontiguousarray(tri_id[order]),
-    }
+    return TriangleGrid(np.ascontiguousarray(tris), np.ascontiguousarray(nrm), mu_s, mu_k,
+                        1.0 / cell, mask, starts, np.ascontiguousarray(tri_id[order]))
 
 
 @kernel
@@ -193,10 +197,19 @@ def _tcell(coordinate, inv_cell):
 
 
 @parallel_kernel
-def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_k, inv_cell, mask,
-                    starts, entries, plane, mu):
-    """Contact plane of each particle: ``plane[i]`` = (nx, ny, nz, height), height NaN if none;
-    ``mu[i]`` = (static, dynamic) friction of the collider touched."""
+def collider_planes(x, p, inv_m, bound, margin, grid, planes):
+    """Contact plane of each particle into ``planes``: ``plane[i]`` = (nx, ny, nz, height),
+    height NaN if none; ``mu[i]`` = (static, dynamic) friction of the collider touched."""
+    tris = grid.tris
+    normals = grid.normals
+    tri_mu_s = grid.mu_s
+    tri_mu_k = grid.mu_k
+    inv_cell = grid.inv_cell
+    mask = grid.mask
+    starts = grid.starts
+    entries = grid.entries
+    plane = planes.plane
+    mu = planes.mu
     n = x.shape[0]
     for i in prange(n):
         plane[i, 3] = math.nan
@@ -247,22 +260,31 @@ def collider_planes(x, p, inv_m, bound, margin, tris, normals, tri_mu_s, tri_mu_
 
 
 @parallel_kernel
-def collider_contacts(p, x, shape, shape_prev, inv_m, soft, skip, plane, relax, dp, depth, push):
+def collider_contacts(p, x, dp, shape, shape_prev, props, planes, relax, depth, push):
     """:func:`.contacts.ground_contacts` on each particle's own collider plane."""
+    inv_m = props.inv_m
+    soft = props.soft
+    unpinned_rigid = props.unpinned_rigid
+    plane = planes.plane
     n = p.shape[0]
     for i in prange(n):
         depth[i] = 0.0
         push[i] = 0.0
         height = plane[i, 3]
-        if inv_m[i] == 0.0 or skip[i] or not math.isfinite(height):
+        if inv_m[i] == 0.0 or unpinned_rigid[i] or not math.isfinite(height):
             continue
-        depth[i], push[i] = plane_push(p, x, dp, shape, shape_prev, soft, i, plane[i, 0], plane[i, 1], plane[i, 2],
-                              height, relax)
+        depth[i], push[i] = plane_push(p, x, dp, shape, shape_prev, soft, i, plane[i, 0],
+                                       plane[i, 1], plane[i, 2], height, relax)
 
 
 @parallel_kernel
-def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
+def collider_friction(p, x, dp, push, props, planes):
     """:func:`.contacts.ground_friction` on each particle's collider plane."""
+    soft = props.soft
+    mu_s = props.mu_s
+    mu_k = props.mu_k
+    plane = planes.plane
+    mu = planes.mu
     n = p.shape[0]
     for i in prange(n):
         if push[i] == 0.0:
@@ -272,12 +294,16 @@ def collider_friction(p, x, dp, soft, push, mu_s, mu_k, plane, mu):
 
 
 @parallel_kernel
-def collider_restitution(v, v_pre, push, bounce, mu_s, mu_k, plane, mu, rest_speed, shape0, shape1,
-                         inv_h, flag):
+def collider_restitution(v, v_pre, push, props, planes, rest_speed, shape0, shape1, inv_h, flag):
     """:func:`.contacts.ground_restitution` on each particle's collider plane, for the particles
     it pushed (``push`` > 0; no collider bounce: e = bounce/2; the rise of the support from
     ``shape0`` to ``shape1`` and Coulomb friction on the added normal speed as there). Sets
     ``flag[i]`` for changed particles and leaves the others."""
+    bounce = props.bounce
+    mu_s = props.mu_s
+    mu_k = props.mu_k
+    plane = planes.plane
+    mu = planes.mu
     n = v.shape[0]
     for i in prange(n):
         if push[i] == 0.0:
@@ -286,3 +312,8 @@ def collider_restitution(v, v_pre, push, bounce, mu_s, mu_k, plane, mu, rest_spe
                              rest_speed, shape0, shape1, inv_h, 0.5 * (mu_s[i] + mu[i, 0]),
                              0.5 * (mu_k[i] + mu[i, 1])):
             flag[i] = True
+
+
+def collider_plane_table(particle_count: int) -> PlaneTable:
+    """An empty :class:`~.records.PlaneTable` for ``particle_count`` particles."""
+    return PlaneTable(np.zeros((particle_count, 4)), np.zeros((particle_count, 2)))

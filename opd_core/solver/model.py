@@ -282,10 +282,10 @@ class Model:
             self.uses_pairs and mus > 0) or (self.uses_colliders and (mus > 0 or col_mus > 0))
         self.soft_s = ~self.rigid_s
         # rigid bodies without pins meet the ground, colliders and other bodies as bodies
-        # (.rigid_contacts)
-        self.body_planar = self.body_rigid & ~self.body_pinned
-        self.planar_s = self.body_planar[body] if n else np.zeros(0, dtype=np.bool_)
-        self.uses_rigid_contacts = bool(self.body_planar.any()) and (
+        # (.rigid_contacts); the particle-level contacts leave their particles out
+        self.body_unpinned_rigid = self.body_rigid & ~self.body_pinned
+        self.unpinned_rigid_s = self.body_unpinned_rigid[body] if n else np.zeros(0, dtype=np.bool_)
+        self.uses_rigid_contacts = bool(self.body_unpinned_rigid.any()) and (
             self.uses_ground or self.uses_colliders or self.uses_inter_body)
         body_inv_mass = 1.0 / self.body_mass
         self.contact_w_s = np.where(pinned, 0.0, np.where(self.rigid_s, body_inv_mass[body], 1.0 / m))

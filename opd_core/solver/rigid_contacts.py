@@ -81,7 +81,10 @@ def _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz):
 
 
 @kernel
-def _particle_centre(body_centre, body_quat, rest_rel, b, i):
+def _particle_centre(poses, rest_rel, b, i):
+    """Centre of rigid particle i of body b at the body's pose, and the body's rotation."""
+    body_centre = poses.centre
+    body_quat = poses.quat
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(
         body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
     bx, by, bz = rest_rel[i, 0], rest_rel[i, 1], rest_rel[i, 2]
@@ -102,9 +105,10 @@ def _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale):
 
 
 @kernel
-def _apply_body_correction(body_centre, body_quat, inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz,
-                           scale):
+def _apply_body_correction(poses, inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale):
     """T += scale·P/m; q += ½ (scale·I⁻¹ L, 0) ⊗ q for a summed impulse P with moment L."""
+    body_centre = poses.centre
+    body_quat = poses.quat
     dx, dy, dz, tx, ty, tz = _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale)
     body_centre[b, 0] += dx
     body_centre[b, 1] += dy
@@ -125,21 +129,28 @@ PAIR_ROW = 2
 
 
 @kernel
-def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
-         cand_j, cand_n, cand_h, cand_count, contact_w, p, mu_s, mu_k, bounce, shape):
+def _row(i, k, ground, planes, pairs, props, p, shape):
     """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
 
     The constraint is n·c_i ≥ level on the particle's centre c_i: for a plane {n·y = height}
     level = height + (i's support distance along n); for a pair with particle j (normal n from
     j to i, summed supports H, see :mod:`.contacts`) level = n·p_j + H. ``w_other`` is the
     other side's inverse mass (0 for a plane), j = −1 for a plane."""
+    mu_s = props.mu_s
+    mu_k = props.mu_k
+    bounce = props.bounce
     if k == GROUND_ROW:
-        if not use_ground:
+        if not ground.use:
             return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+        gnx = ground.nx
+        gny = ground.ny
+        gnz = ground.nz
         sup = support(shape, i, gnx, gny, gnz)
-        return (True, gnx, gny, gnz, g_height + sup, 0.0, -1, 0.5 * (mu_s[i] + g_mu_s),
-                0.5 * (mu_k[i] + g_mu_k), 0.5 * (bounce[i] + g_bounce))
+        return (True, gnx, gny, gnz, ground.height + sup, 0.0, -1, 0.5 * (mu_s[i] + ground.mu_s),
+                0.5 * (mu_k[i] + ground.mu_k), 0.5 * (bounce[i] + ground.bounce))
     if k == PLANE_ROW:
+        plane = planes.plane
+        plane_mu = planes.mu
         if plane.shape[0] == 0 or not math.isfinite(plane[i, 3]):
             return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
         nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
@@ -147,51 +158,65 @@ def _row(i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, pl
         return (True, nx, ny, nz, plane[i, 3] + sup, 0.0, -1, 0.5 * (mu_s[i] + plane_mu[i, 0]),
                 0.5 * (mu_k[i] + plane_mu[i, 1]), 0.5 * bounce[i])
     c = k - PAIR_ROW
-    if cand_count.shape[0] == 0 or c >= cand_count[i]:
+    if pairs.count.shape[0] == 0 or c >= pairs.count[i]:
         return False, 0.0, 0.0, 1.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
-    j = cand_j[i, c]
-    nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
-    level = nx * p[j, 0] + ny * p[j, 1] + nz * p[j, 2] + cand_h[i, c]
-    return (True, nx, ny, nz, level, contact_w[j], j, 0.5 * (mu_s[i] + mu_s[j]),
+    j = pairs.j[i, c]
+    nx, ny, nz = pairs.n[i, c, 0], pairs.n[i, c, 1], pairs.n[i, c, 2]
+    level = nx * p[j, 0] + ny * p[j, 1] + nz * p[j, 2] + pairs.h[i, c]
+    return (True, nx, ny, nz, level, props.contact_w[j], j, 0.5 * (mu_s[i] + mu_s[j]),
             0.5 * (mu_k[i] + mu_k[j]), 0.5 * (bounce[i] + bounce[j]))
 
 
 @kernel
-def _partner_inverse_mass(j, bo, q0, p, rest_rel, body_mass, inv_i, sx, sy, sz, nx, ny, nz):
+def _partner_inverse_mass(j, bo, q0, p, bodies, sx, sy, sz, nx, ny, nz):
     """Generalized inverse mass along n of rigid body ``bo`` at the contact point s, its
     particle j at p_j (its pose of this pass is being written by its own thread, so its
     rotation is taken at the substep's start, ``q0``): with it the two sides' shares of a
     contact add up to at most one (the partner's plain 1/m let both overshoot)."""
     rot = quat_to_mat(q0[bo, 0], q0[bo, 1], q0[bo, 2], q0[bo, 3])
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    rest_rel = bodies.rest_rel
     bx, by, bz = rest_rel[j, 0], rest_rel[j, 1], rest_rel[j, 2]
     rx = sx - (p[j, 0] - (r00 * bx + r01 * by + r02 * bz))
     ry = sy - (p[j, 1] - (r10 * bx + r11 * by + r12 * bz))
     rz = sz - (p[j, 2] - (r20 * bx + r21 * by + r22 * bz))
-    return _generalized_inverse_mass(1.0 / body_mass[bo], inv_i, bo, rot, rx, ry, rz, nx, ny, nz)
+    return _generalized_inverse_mass(1.0 / bodies.mass[bo], bodies.inv_inertia, bo, rot, rx, ry, rz,
+                                     nx, ny, nz)
 
 
 @kernel
-def _row_count(i, cand_count):
-    if cand_count.shape[0] == 0:
+def _row_count(i, pairs):
+    """Rows of particle i's contact table: the two planes and its pair candidates."""
+    if pairs.count.shape[0] == 0:
         return PAIR_ROW
-    return PAIR_ROW + cand_count[i]
+    return PAIR_ROW + pairs.count[i]
 
 
 @parallel_kernel
-def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx, gny, gnz,
-                             g_height, plane, cand_count, h, margin, near, near_count, lam):
+def rigid_contact_candidates(x, v, shape, bodies, ground, planes, pairs, h, margin, rows):
     """The particles of each active rigid body that can touch something this substep, listed
     in the body's own segment of ``near`` (``near_count[b]`` of them from ``body_ptr[b]``): those
     whose ellipsoid is within twice their substep's motion plus ``margin`` of the ground, those
     with a collider plane and those with pair candidates. The passes then visit only them (a
     10k-particle rigid bunny on the ground touches it with a few dozen). Their rows of ``lam``
     start the substep at 0 (the passes read and write only these)."""
+    body_ptr = bodies.ptr
+    body_unpinned_rigid = bodies.unpinned_rigid
+    use_ground = ground.use
+    gnx = ground.nx
+    gny = ground.ny
+    gnz = ground.nz
+    g_height = ground.height
+    plane = planes.plane
+    cand_count = pairs.count
+    lam = rows.lam
+    near = rows.near
+    near_count = rows.near_count
     has_planes = plane.shape[0] > 0
     has_pairs = cand_count.shape[0] > 0
     for b in prange(body_ptr.shape[0] - 1):
         near_count[b] = 0
-        if not body_active[b]:
+        if not body_unpinned_rigid[b]:
             continue
         lo = body_ptr[b]
         count = 0
@@ -205,18 +230,14 @@ def rigid_contact_candidates(x, v, shape, body_ptr, body_active, use_ground, gnx
             if close:
                 near[lo + count] = i
                 count += 1
-                for k in range(_row_count(i, cand_count)):
+                for k in range(_row_count(i, pairs)):
                     lam[i, k] = 0.0
         near_count[b] = count
 
 
 @parallel_kernel
-def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body_mass,
-                        inv_inertia, rest_rel, mu_s, mu_k, bounce, use_ground, gnx, gny, gnz,
-                        g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu, cand_j, cand_n,
-                        cand_h, cand_count, body_s, soft, contact_w, p, x, v, rest_speed, relax,
-                        body_centre, body_quat, lam, near, near_count, scratch,
-                        row_impulse, first, soft_push, depth):
+def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x, v, poses, rows,
+                        rest_speed, relax, first):
     """One Jacobi pass over the contacts of every active rigid body (module docstring): the
     ground, its collider planes and its pair contacts with other bodies. A pass computes every
     contact's correction from the same pose (the normal ones, then the static-friction ones),
@@ -241,19 +262,34 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
     ``relax`` (as between particles, :func:`.contacts.pair_contacts`): the partner's velocity
     comes from its positions.
 
-    ``lam`` (N, R) accumulates each contact's normal λ (kg·m) over the substep, ``depth`` the
-    deepest penetration; ``scratch`` (N, R) is work space; ``x``
-    holds the positions and ``v`` the velocities before the solve (gravity included), for
-    telling impacts from resting contacts."""
+    ``rows.lam`` (N, R) accumulates each contact's normal λ (kg·m) over the substep,
+    ``rows.depth`` the deepest penetration; ``rows.scratch`` (N, R) is work space; ``x`` holds
+    the positions and ``v`` the velocities before the solve (gravity included), for telling
+    impacts from resting contacts."""
+    body_ptr = bodies.ptr
+    body_unpinned_rigid = bodies.unpinned_rigid
+    body_mass = bodies.mass
+    body_s = props.body
+    soft = props.soft
+    cand_h = pairs.h
+    lam = rows.lam
+    scratch = rows.scratch
+    near = rows.near
+    near_count = rows.near_count
+    row_impulse = rows.impulse
+    soft_push = rows.soft_push
+    depth = rows.depth
+    body_centre = poses.centre
+    body_quat = poses.quat
     for b in prange(body_ptr.shape[0] - 1):
-        if not body_active[b]:
+        if not body_unpinned_rigid[b]:
             continue
         inv_mass = 1.0 / body_mass[b]
         lo = body_ptr[b]
         if first:
             for a in range(lo, lo + near_count[b]):
                 i = near[a]
-                for k in range(_row_count(i, cand_count)):
+                for k in range(_row_count(i, pairs)):
                     for c in range(3):
                         row_impulse[i, k, c] = 0.0
         rot = quat_to_mat(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
@@ -261,15 +297,12 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         count = 0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 scratch[i, k] = 0.0
-                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
-                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
-                    mu_s, mu_k, bounce, shape)
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
                 if not found or (j >= 0 and body_s[j] == b):
                     continue
-                cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
                 pen = level - (nx * cx + ny * cy + nz * cz)
                 if j >= 0 and soft[j]:
                     # the partner where this pass's impulses put it, and an old overlap only
@@ -292,24 +325,21 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 pen = scratch[i, k]
                 if not pen > 0.0:
                     continue
-                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(
-                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, p,
-                    mu_s, mu_k, bounce, shape)
-                cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
+                cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
                 sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
                 rx = sx - body_centre[b, 0]
                 ry = sy - body_centre[b, 1]
                 rz = sz - body_centre[b, 2]
-                if j >= 0 and not soft[j] and body_active[body_s[j]]:
-                    w_o = _partner_inverse_mass(j, body_s[j], q0, p, rest_rel, body_mass,
-                                                inv_inertia, sx, sy, sz, nx, ny, nz)
-                dl = pen / (count * _generalized_inverse_mass(inv_mass, inv_inertia, b, rot, rx, ry,
-                                                              rz, nx, ny, nz) + w_o)
+                if j >= 0 and not soft[j] and body_unpinned_rigid[body_s[j]]:
+                    w_o = _partner_inverse_mass(j, body_s[j], start.quat, p, bodies, sx, sy, sz,
+                                                nx, ny, nz)
+                dl = pen / (count * _generalized_inverse_mass(inv_mass, bodies.inv_inertia, b, rot,
+                                                              rx, ry, rz, nx, ny, nz) + w_o)
                 scratch[i, k] = dl
                 lam[i, k] += dl
                 px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry, rz,
@@ -321,9 +351,9 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
                                                                 rx, ry, rz, dl * nx, dl * ny,
                                                                 dl * nz)
-        _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
-        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
-                               px, py, pz, mx, my, mz, 1.0)
+        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _apply_body_correction(poses, inv_mass, bodies.inv_inertia, b, rot, px, py, pz, mx, my, mz,
+                               1.0)
         # static friction of resting contacts (impacts: see rigid_body_velocities): the rows
         # that hold first (an undone slip within μ_s × the normal λ it would have with the
         # body's mass split over the normal corrections' count), whose count then splits it
@@ -331,17 +361,13 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         split = 0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 scratch[i, k] = 0.0
-                if not (lam[i, k] > 0.0 and _has_friction(i, k, use_ground, g_mu_s, g_mu_k, plane,
-                                                          plane_mu, cand_j, cand_count, soft,
-                                                          body_s, b, mu_s, mu_k)):
+                if not (lam[i, k] > 0.0 and _has_friction(i, k, b, ground, planes, pairs, props)):
                     continue
                 held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz = _friction_row(
-                    i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
-                    plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
-                    mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
-                    inv_inertia, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse)
+                    i, k, count, b, rot, inv_mass, bodies, props, ground, planes, pairs, start,
+                    shape, p, x, v, poses, rows, rest_speed)
                 if held:
                     scratch[i, k] = 1.0
                     split += 1
@@ -351,14 +377,12 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
         spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 if scratch[i, k] == 0.0:
                     continue
                 held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz = _friction_row(
-                    i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
-                    plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
-                    mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
-                    inv_inertia, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse)
+                    i, k, count, b, rot, inv_mass, bodies, props, ground, planes, pairs, start,
+                    shape, p, x, v, poses, rows, rest_speed)
                 dlt = t / (split * w + w_o)
                 if soft_row and not dlt < ms * lam[i, k]:
                     # a soft partner acts at position level only (see rigid_body_velocities):
@@ -373,63 +397,65 @@ def rigid_body_contacts(t0, q0, pre_v, pre_w, shape, body_ptr, body_active, body
                     row_impulse[i, k, 2] += fz
                     spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
                                                                 rx, ry, rz, fx, fy, fz)
-        _record_push(soft_push, b, inv_mass, inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
-        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b, rot,
-                               px, py, pz, mx, my, mz, 1.0)
+        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _apply_body_correction(poses, inv_mass, bodies.inv_inertia, b, rot, px, py, pz, mx, my, mz,
+                               1.0)
 
 
 @kernel
-def _friction_row(i, k, count, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
-                  plane, plane_mu, cand_j, cand_n, cand_h, cand_count, soft, contact_w, p, x, v,
-                  mu_s, mu_k, bounce, shape, body_centre, body_quat, rest_rel, t0, q0, inv_mass,
-                  inv_i, b, rot, pre_v, pre_w, rest_speed, lam, row_impulse):
+def _friction_row(i, k, count, b, rot, inv_mass, bodies, props, ground, planes, pairs, start, shape,
+                  p, x, v, poses, rows, rest_speed):
     """Friction of contact row k of particle i in a position pass: (holds, soft partner, μ_s,
     μ_k, w_j, slip direction u, slip length t, the body's inverse mass along u, lever arm).
     A row holds if it slipped (t > 0, not an impact) and, against a rigid side or a plane,
     its undone slip is within μ_s × the normal λ it would have with the body's mass split
     over the ``count`` normal corrections; against a soft partner it always acts."""
-    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(
-        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane, plane_mu,
-        cand_j, cand_n, cand_h, cand_count, contact_w, p, mu_s, mu_k, bounce, shape)
-    soft_row = j >= 0 and soft[j]
+    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
+    soft_row = j >= 0 and props.soft[j]
     ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
-        body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, rot, i, nx, ny, nz,
-        pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row, row_impulse, k)
-    held = t > 0.0 and (soft_row or t / (w + w_o) < ms * count * lam[i, k])
+        i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies, start, poses, shape, p, x, v,
+        rest_speed, rows.impulse)
+    held = t > 0.0 and (soft_row or t / (w + w_o) < ms * count * rows.lam[i, k])
     return held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz
 
 
 @kernel
-def _has_friction(i, k, use_ground, g_mu_s, g_mu_k, plane, plane_mu, cand_j, cand_count, soft,
-                  body_s, b, mu_s, mu_k):
+def _has_friction(i, k, b, ground, planes, pairs, props):
     """Whether contact row k of particle i (of body b) takes friction in the position passes:
     static friction, and dynamic friction against soft partners (see :func:`_friction_row`)."""
+    mu_s = props.mu_s
+    mu_k = props.mu_k
     if k == GROUND_ROW:
-        return use_ground and 0.5 * (mu_s[i] + g_mu_s) > 0.0
+        return ground.use and 0.5 * (mu_s[i] + ground.mu_s) > 0.0
     if k == PLANE_ROW:
-        return plane.shape[0] > 0 and 0.5 * (mu_s[i] + plane_mu[i, 0]) > 0.0
-    j = cand_j[i, k - PAIR_ROW]
-    if body_s[j] == b:
+        return planes.plane.shape[0] > 0 and 0.5 * (mu_s[i] + planes.mu[i, 0]) > 0.0
+    j = pairs.j[i, k - PAIR_ROW]
+    if props.body[j] == b:
         return False
-    if soft[j]:
+    if props.soft[j]:
         return 0.5 * (mu_s[i] + mu_s[j]) > 0.0 or 0.5 * (mu_k[i] + mu_k[j]) > 0.0
     return 0.5 * (mu_s[i] + mu_s[j]) > 0.0
 
 
 @parallel_kernel
-def soft_partner_pushes(p, cand_j, cand_count, soft, rigid_contact, contact_w, row_impulse):
+def soft_partner_pushes(p, pairs, props, row_impulse):
     """Moves every soft particle by −w_j × the impulses the rigid bodies took from their
     contacts with it in this iteration (:func:`rigid_body_contacts`): the opposite of what the
     bodies got, so the pair conserves momentum."""
+    cand_j = pairs.j
+    cand_count = pairs.count
+    soft = props.soft
+    unpinned_rigid = props.unpinned_rigid
+    contact_w = props.contact_w
     for j in prange(p.shape[0]):
         if not soft[j] or contact_w[j] == 0.0:
             continue
         w = contact_w[j]
         for c in range(cand_count[j]):
             i = cand_j[j, c]
-            if not rigid_contact[i]:
+            if not unpinned_rigid[i]:
                 continue
-            k = _mirror_row(cand_j, cand_count, i, j)
+            k = _mirror_row(pairs, i, j)
             if k < 0:
                 continue
             p[j, 0] -= w * row_impulse[i, k, 0]
@@ -457,20 +483,23 @@ def _record_push(soft_push, b, inv_mass, inv_i, rot, px, py, pz, lx, ly, lz, sca
 
 
 @kernel
-def _friction_slip(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, inv_i, b, rot, i,
-                   nx, ny, nz, pre_v, pre_w, rest_speed, j, w_o, p, x, v, soft_row, row_impulse, k):
+def _friction_slip(i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies, start, poses, shape,
+                   p, x, v, rest_speed, row_impulse):
     """Tangential slip of contact i over the substep relative to the other side: direction u,
     length t (0 for an impact against a rigid side or a plane, whose friction is the velocity
     pass's), the body's generalized inverse mass along u and the lever arm. The slip of the
     body-fixed material point now at the support point s is s − (T₀ + R₀ Rᵀ r) (Müller et al.
     2020, eq. 27), less particle j's motion p − x for a pair (a soft partner's including the
     impulses of this iteration it has still to take, −w_j × ``row_impulse``)."""
-    cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+    inv_i = bodies.inv_inertia
+    t0 = start.centre
+    q0 = start.quat
+    cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
     sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
-    rx = sx - body_centre[b, 0]
-    ry = sy - body_centre[b, 1]
-    rz = sz - body_centre[b, 2]
-    ux, uy, uz = _approach_velocity(pre_v, pre_w, b, rx, ry, rz)
+    rx = sx - poses.centre[b, 0]
+    ry = sy - poses.centre[b, 1]
+    rz = sz - poses.centre[b, 2]
+    ux, uy, uz = _approach_velocity(start, b, rx, ry, rz)
     if j >= 0:
         ux -= v[j, 0]
         uy -= v[j, 1]
@@ -503,17 +532,18 @@ def _friction_slip(body_centre, body_quat, rest_rel, t0, q0, shape, inv_mass, in
 
 
 @kernel
-def _approach_velocity(pre_v, pre_w, b, rx, ry, rz):
+def _approach_velocity(start, b, rx, ry, rz):
     """Velocity of the body's motion before the solve at lever arm r."""
+    pre_v = start.velocity
+    pre_w = start.spin
     wx, wy, wz = pre_w[b, 0], pre_w[b, 1], pre_w[b, 2]
     return (pre_v[b, 0] + wy * rz - wz * ry, pre_v[b, 1] + wz * rx - wx * rz,
             pre_v[b, 2] + wx * ry - wy * rx)
 
 
 @kernel
-def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass, inv_i, i,
-                      nx, ny, nz, w_o, j, mu_s, mu_k, e, rest_speed, pre_v, pre_w, x0, t0, v_pre,
-                      v, acc, row, frozen):
+def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, bodies, start,
+                      poses, shape, v_pre, v, vrows, rest_speed):
     """One sequential-impulse update of contact (i, row) of body b on the body velocities
     ``vel`` (B, 6) = (V, Ω), relative to the other side: at rest for a plane (j = −1); rigid
     body ``bo`` ≥ 0, which takes the opposite impulse at the same point (so the pair exchanges
@@ -532,7 +562,15 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
 
     ``frozen`` = 1 holds body ``bo`` and 2 holds body b (the shock propagation of
     :func:`rigid_body_velocities`): the other side alone takes the impulse."""
-    cx, cy, cz, rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+    body_centre = poses.centre
+    body_quat = poses.quat
+    body_mass = bodies.mass
+    inv_i = bodies.inv_inertia
+    x0 = start.x
+    t0 = start.centre
+    vel = vrows.velocity
+    acc = vrows.impulses
+    cx, cy, cz, rot = _particle_centre(poses, bodies.rest_rel, b, i)
     sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - body_centre[b, 0]
     ry = sy - body_centre[b, 1]
@@ -542,14 +580,13 @@ def _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_
     fo = 0.0 if frozen == 1 else 1.0
     # the contact point at the substep's start (moved back with particle i)
     qx, qy, qz = sx - cx + x0[i, 0], sy - cy + x0[i, 1], sz - cz + x0[i, 2]
-    ax, ay, az = _approach_velocity(pre_v, pre_w, b, qx - t0[b, 0], qy - t0[b, 1], qz - t0[b, 2])
+    ax, ay, az = _approach_velocity(start, b, qx - t0[b, 0], qy - t0[b, 1], qz - t0[b, 2])
     ox, oy, oz = 0.0, 0.0, 0.0
     orx, ory, orz = 0.0, 0.0, 0.0
     inv_mass_o = 0.0
     rot_o = rot
     if bo >= 0:
-        bx, by, bz = _approach_velocity(pre_v, pre_w, bo, qx - t0[bo, 0], qy - t0[bo, 1],
-                                        qz - t0[bo, 2])
+        bx, by, bz = _approach_velocity(start, bo, qx - t0[bo, 0], qy - t0[bo, 1], qz - t0[bo, 2])
         ax -= bx
         ay -= by
         az -= bz
@@ -646,21 +683,17 @@ def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz
 
 
 @kernel
-def _mirror_row(cand_j, cand_count, j, i):
+def _mirror_row(pairs, j, i):
     """Row of particle j's table that holds its pair contact with i, or −1."""
-    for c in range(cand_count[j]):
-        if cand_j[j, c] == i:
+    for c in range(pairs.count[j]):
+        if pairs.j[j, c] == i:
             return PAIR_ROW + c
     return -1
 
 
 @kernel
-def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, rest_rel, mu_s,
-                          mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
-                          g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count, body_s,
-                          soft, contact_w, x, v, v_pre, x0, body_centre, body_quat, t0, pre_v,
-                          pre_w, inv_h, rest_speed, lam, sweeps, near, near_count, soft_push,
-                          active, row_count, acc, vel, touched, levels, shock_sweeps):
+def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x, v, v_pre, poses,
+                          rows, vrows, inv_h, rest_speed, sweeps, shock_sweeps):
     """Velocity pass of the rigid-body contacts (module docstring), all bodies together.
 
     The closed contacts (λ > 0 in the position passes) of every active rigid body are listed
@@ -681,19 +714,36 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
     sweeps for that). ``acc`` (N, R, 4) holds the accumulated impulses, ``vel`` (B, 6) the
     body velocities (V, Ω). Serial: a scene has few rigid bodies and each
     body touches with few particles; :func:`set_body_velocities` then writes the particles."""
-    rows = lam.shape[1]
+    body_ptr = bodies.ptr
+    body_unpinned_rigid = bodies.unpinned_rigid
+    body_s = props.body
+    soft = props.soft
+    cand_j = pairs.j
+    lam = rows.lam
+    near = rows.near
+    near_count = rows.near_count
+    soft_push = rows.soft_push
+    active = vrows.active
+    row_count = vrows.count
+    acc = vrows.impulses
+    vel = vrows.velocity
+    touched = vrows.touched
+    levels = vrows.levels
+    pre_v = start.velocity
+    pre_w = start.spin
+    width = lam.shape[1]  # rows per particle
     nb = body_ptr.shape[0] - 1
     for b in range(nb):
         touched[b] = False
         row_count[b] = 0
     for b in range(nb):
-        if not body_active[b]:
+        if not body_unpinned_rigid[b]:
             continue
-        base = body_ptr[b] * rows
+        base = body_ptr[b] * width
         count = 0
         for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 closed = lam[i, k] > 0.0
                 if k >= PAIR_ROW:
                     j = cand_j[i, k - PAIR_ROW]
@@ -704,9 +754,9 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                     bo = body_s[j]
                     if bo == b:
                         continue
-                    if body_active[bo]:
+                    if body_unpinned_rigid[bo]:
                         if not closed:
-                            m = _mirror_row(cand_j, cand_count, j, i)
+                            m = _mirror_row(pairs, j, i)
                             closed = m >= 0 and lam[j, m] > 0.0
                         if closed:
                             touched[bo] = True
@@ -715,7 +765,7 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                 if not closed:
                     continue
                 touched[b] = True
-                active[base + count] = i * rows + k
+                active[base + count] = i * width + k
                 count += 1
                 for c in range(4):
                     acc[i, k, c] = 0.0
@@ -732,21 +782,17 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                 vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
     for _sweep in range(sweeps):
         for b in range(nb):
-            base = body_ptr[b] * rows
+            base = body_ptr[b] * width
             for a in range(base, base + row_count[b]):
-                i = active[a] // rows
-                k = active[a] - i * rows
-                found, nx, ny, nz, _lev, w_o, j, ms, mk, e = _row(
-                    i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce, plane,
-                    plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
-                    mu_s, mu_k, bounce, shape)
+                i = active[a] // width
+                k = active[a] - i * width
+                found, nx, ny, nz, _lev, w_o, j, ms, mk, e = _row(i, k, ground, planes, pairs, props, x, shape)
                 bo = -1
                 w_o = 0.0  # a rigid partner's share is applied to it; a pinned one does not move
-                if j >= 0 and body_active[body_s[j]]:
+                if j >= 0 and body_unpinned_rigid[body_s[j]]:
                     bo = body_s[j]
-                _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape, body_mass,
-                                  inv_inertia, i, nx, ny, nz, w_o, j, ms, mk, e, rest_speed,
-                                  pre_v, pre_w, x0, t0, v_pre, v, acc, k, 0)
+                _velocity_contact(i, k, b, bo, j, nx, ny, nz, w_o, ms, mk, e, 0, bodies, start,
+                                  poses, shape, v_pre, v, vrows, rest_speed)
     top = 0
     for b in range(nb):
         top = max(top, levels[b])
@@ -757,15 +803,15 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
             for b in range(nb):
                 if levels[b] < 0:
                     continue
-                base = body_ptr[b] * rows
+                base = body_ptr[b] * width
                 for a in range(base, base + row_count[b]):
-                    i = active[a] // rows
-                    k = active[a] - i * rows
+                    i = active[a] // width
+                    k = active[a] - i * width
                     bo = -1
                     frozen = 0
                     if k >= PAIR_ROW:
                         j = cand_j[i, k - PAIR_ROW]
-                        if body_active[body_s[j]]:
+                        if body_unpinned_rigid[body_s[j]]:
                             bo = body_s[j]
                     if bo < 0:  # a static partner: the ground, a collider, a pinned body
                         if levels[b] != stage:
@@ -778,13 +824,9 @@ def rigid_body_velocities(shape, body_ptr, body_active, body_mass, inv_inertia, 
                         frozen = 2
                     else:
                         continue
-                    found, nx, ny, nz, lev, w_o, j, ms, mk, e = _row(
-                        i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k, g_bounce,
-                        plane, plane_mu, cand_j, cand_n, cand_h, cand_count, contact_w, x,
-                        mu_s, mu_k, bounce, shape)
-                    _velocity_contact(vel, b, bo, body_centre, body_quat, rest_rel, shape,
-                                      body_mass, inv_inertia, i, nx, ny, nz, 0.0, j, ms, mk, e,
-                                      rest_speed, pre_v, pre_w, x0, t0, v_pre, v, acc, k, frozen)
+                    found, nx, ny, nz, lev, w_o, j, ms, mk, e = _row(i, k, ground, planes, pairs, props, x, shape)
+                    _velocity_contact(i, k, b, bo, j, nx, ny, nz, 0.0, ms, mk, e, frozen, bodies,
+                                      start, poses, shape, v_pre, v, vrows, rest_speed)
 
 
 @parallel_kernel
@@ -800,21 +842,29 @@ def set_body_velocities(x, v, omega, body_s, touched, body_centre, vel):
 
 
 @kernel
-def rigid_levels(body_ptr, body_active, cand_j, cand_count, body_s, soft, contact_w, lam, near,
-                 near_count, levels):
+def rigid_levels(bodies, props, pairs, rows, levels):
     """Each active rigid body's level in the stack it rests in (B,): 0 for a body with a
     contact (λ > 0 in this substep) with the ground, a collider or a pinned body's particle,
     1 + the lowest level of the rigid bodies it touches otherwise, −1 for a body not resting
     on anything static (bodies colliding in the air: no shock propagation, so their momentum
     stays conserved). Returns the highest level."""
+    body_ptr = bodies.ptr
+    body_unpinned_rigid = bodies.unpinned_rigid
+    body_s = props.body
+    soft = props.soft
+    contact_w = props.contact_w
+    cand_j = pairs.j
+    lam = rows.lam
+    near = rows.near
+    near_count = rows.near_count
     nb = body_ptr.shape[0] - 1
     for b in range(nb):
         levels[b] = -1
-        if not body_active[b]:
+        if not body_unpinned_rigid[b]:
             continue
         for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, cand_count)):
+            for k in range(_row_count(i, pairs)):
                 if not lam[i, k] > 0.0:
                     continue
                 if k < PAIR_ROW:
@@ -832,14 +882,14 @@ def rigid_levels(body_ptr, body_active, cand_j, cand_count, body_s, soft, contac
                 continue
             for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
                 i = near[a]
-                for k in range(PAIR_ROW, _row_count(i, cand_count)):
+                for k in range(PAIR_ROW, _row_count(i, pairs)):
                     j = cand_j[i, k - PAIR_ROW]
                     bo = body_s[j]
-                    if not body_active[bo] or bo == b:
+                    if not body_unpinned_rigid[bo] or bo == b:
                         continue
                     closed = lam[i, k] > 0.0
                     if not closed:
-                        m = _mirror_row(cand_j, cand_count, j, i)
+                        m = _mirror_row(pairs, j, i)
                         closed = m >= 0 and lam[j, m] > 0.0
                     if closed and (levels[bo] < 0 or levels[bo] > levels[b] + 1):
                         levels[bo] = levels[b] + 1
@@ -850,17 +900,29 @@ def rigid_levels(body_ptr, body_active, cand_j, cand_count, body_s, soft, contac
 
 
 @kernel
-def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, rest_rel, q_rest,
-                          mu_s, mu_k, bounce, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
-                          g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count, body_s,
-                          soft, contact_w, p, qp, body_centre, body_quat, near, near_count, levels,
-                          top, sweeps, depth):
+def rigid_shock_positions(bodies, props, ground, planes, pairs, shape, p, qp, poses, rows, levels,
+                          top, sweeps):
     """Shock propagation of the position passes (Guendelman et al. 2003): level by level from
     the ground up (:func:`rigid_levels`), each body is pushed out of the ground, colliders,
     pinned bodies and the bodies below it, those held fixed (mass split over the contacts,
     ``sweeps`` passes), and its particles follow it (``p``, ``qp``) before the next level
     reads them. Contacts with bodies at its own level or above, and with soft particles, are
-    left to the regular passes. Without it a heavy box pushed a light one into the ground."""
+    left to the regular passes. Without it a heavy box pushes a light one into the ground."""
+    body_ptr = bodies.ptr
+    body_unpinned_rigid = bodies.unpinned_rigid
+    body_mass = bodies.mass
+    inv_inertia = bodies.inv_inertia
+    rest_rel = bodies.rest_rel
+    q_rest = bodies.q_rest
+    body_s = props.body
+    soft = props.soft
+    contact_w = props.contact_w
+    cand_j = pairs.j
+    near = rows.near
+    near_count = rows.near_count
+    depth = rows.depth
+    body_centre = poses.centre
+    body_quat = poses.quat
     for level in range(top + 1):
         for b in range(body_ptr.shape[0] - 1):
             if levels[b] != level:
@@ -874,23 +936,20 @@ def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, 
                     px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                     for a in range(lo, lo + near_count[b]):
                         i = near[a]
-                        for k in range(_row_count(i, cand_count)):
+                        for k in range(_row_count(i, pairs)):
                             if k >= PAIR_ROW:
                                 j = cand_j[i, k - PAIR_ROW]
                                 bo = body_s[j]
                                 if soft[j] or bo == b:
                                     continue
-                                if body_active[bo] and not (0 <= levels[bo] < level):
+                                if body_unpinned_rigid[bo] and not (0 <= levels[bo] < level):
                                     continue
-                                if not body_active[bo] and contact_w[j] != 0.0:
+                                if not body_unpinned_rigid[bo] and contact_w[j] != 0.0:
                                     continue
-                            found, nx, ny, nz, lev, _w, _j, _ms, _mk, _e = _row(
-                                i, k, use_ground, gnx, gny, gnz, g_height, g_mu_s, g_mu_k,
-                                g_bounce, plane, plane_mu, cand_j, cand_n, cand_h, cand_count,
-                                contact_w, p, mu_s, mu_k, bounce, shape)
+                            found, nx, ny, nz, lev, _w, _j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
                             if not found:
                                 continue
-                            cx, cy, cz, _rot = _particle_centre(body_centre, body_quat, rest_rel, b, i)
+                            cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
                             pen = lev - (nx * cx + ny * cy + nz * cz)
                             if not pen > 0.0:
                                 continue
@@ -909,8 +968,8 @@ def rigid_shock_positions(shape, body_ptr, body_active, body_mass, inv_inertia, 
                     if count == 0:
                         break
                     if pass_ == 1:
-                        _apply_body_correction(body_centre, body_quat, inv_mass, inv_inertia, b,
-                                               rot, px, py, pz, mx, my, mz, 1.0)
+                        _apply_body_correction(poses, inv_mass, inv_inertia, b, rot, px, py, pz,
+                                               mx, my, mz, 1.0)
                 if count == 0:
                     break  # out of everything: the next sweeps would find nothing either
             # its particles where the body went (the next level reads them)
