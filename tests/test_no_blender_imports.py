@@ -39,3 +39,19 @@ def test_core_sources_never_import_blender():
 def test_checker_catches_an_import():
     assert _imported_roots("import bpy\nfrom mathutils import Vector\n") >= {"bpy", "mathutils"}
     assert "bmesh" in _imported_roots("import importlib\nimportlib.import_module('bmesh.ops')\n")
+
+
+def test_modules_the_addon_imports_before_numpy_need_no_numpy():
+    """Debian's Blender 3.4 has no numpy until the add-on unpacks it; it registers its properties
+    (opd_core.defaults) and reports a missing numpy (opd_core.errors) before that."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['numpy'] = None\n"  # any numpy import now raises ImportError
+            "import opd_core.defaults, opd_core.errors, opd_core.filenames\n"
+            "print(opd_core.defaults.SUBSTEPS, opd_core.filenames.safe_file_name('a b'))\n")
+    root = Path(opd_core.__file__).parent.parent
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=60,
+                          env={"PYTHONPATH": str(root), "PATH": ""})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["12", "a_b"]

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from .. import validate
+from .. import defaults, validate
 
 #: Particles when neither ``num_candidate_centers`` nor ``max_radius`` is given (the seed's value).
 DEFAULT_CANDIDATES = 1500
@@ -62,7 +62,7 @@ class GeneratorSettings:
     max_distance_neighbors: float | None = None
     max_num_neighbors: int | None = None
     seed: int = 0
-    density: float = 1000.0
+    density: float = defaults.DENSITY
 
     def __post_init__(self) -> None:
         fix_unset = "or leave it unset to derive it from the mesh size"

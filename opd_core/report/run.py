@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, defaults
 from ..errors import InputError
 from ..validate import positive, positive_int
 from .executor import run_tasks
@@ -71,9 +71,9 @@ class ReportSettings:
     """
 
     frames: int | None = None
-    tolerance_pct: float = 1.0
-    max_substeps: int = 16
-    max_iterations: int = 4
+    tolerance_pct: float = defaults.REPORT_TOLERANCE_PCT
+    max_substeps: int = defaults.REPORT_MAX_SUBSTEPS
+    max_iterations: int = defaults.REPORT_MAX_ITERATIONS
     repeats: int = 3
     workers: int | None = None
     scheduler: str | None = None

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .. import defaults as D
 from .. import validate as V
 from ..errors import InputError
 
@@ -104,12 +105,12 @@ class Material:
         stiffness 1 (a rigid body cannot touch itself).
     """
 
-    stiffness: float = 0.5
-    damping: float = 0.05
-    bounce: float = 0.0
-    static_friction: float = 0.5
+    stiffness: float = D.STIFFNESS
+    damping: float = D.DAMPING
+    bounce: float = D.BOUNCE
+    static_friction: float = D.STATIC_FRICTION
     dynamic_friction: float = 0.4
-    self_collision: bool = True
+    self_collision: bool = D.SELF_COLLISION
 
     def __post_init__(self) -> None:
         w = "material"
@@ -139,7 +140,7 @@ class Ground:
     ``normal`` defaults to +z (Blender's up); another unit normal gives a tilted ground.
     """
 
-    height: float = 0.0
+    height: float = D.GROUND_HEIGHT
     static_friction: float = 0.6
     dynamic_friction: float = 0.5
     bounce: float = 0.0
@@ -176,9 +177,9 @@ class SolverSettings:
     """
 
     fps: float = 24.0
-    substeps: int = 12
-    iterations: int = 1
-    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    substeps: int = D.SUBSTEPS
+    iterations: int = D.ITERATIONS
+    gravity: tuple[float, float, float] = D.GRAVITY
     max_speed: float = 500.0
     max_rotation: float = 0.5
     contact_capacity: int = 16

@@ -1,0 +1,38 @@
+"""Defaults of the settings that the Blender add-on shows as properties: one number, one place.
+
+The settings dataclasses (:class:`~opd_core.solver.Material`, :class:`~opd_core.solver.Ground`,
+:class:`~opd_core.solver.SolverSettings`, :class:`~opd_core.generator.GeneratorSettings`,
+:class:`~opd_core.report.ReportSettings`) take these defaults from here, and so do the add-on's
+``obj.opd`` and ``scene.opd`` properties.
+
+This module imports nothing, not even numpy: Blender defines an add-on's properties when the add-on
+is enabled, before the add-on has unpacked its bundled numpy and numba (Debian's Blender 3.4 has no
+numpy), and importing numba there would make enabling slow. Settings the add-on does not show keep
+their defaults in their dataclass.
+"""
+
+from __future__ import annotations
+
+# Material (opd_core.solver.settings): the add-on's one "Friction" sets both coefficients
+STIFFNESS = 0.5
+DAMPING = 0.05
+BOUNCE = 0.0
+STATIC_FRICTION = 0.5
+SELF_COLLISION = True
+
+# Ground (opd_core.solver.settings)
+GROUND_HEIGHT = 0.0
+
+# SolverSettings (opd_core.solver.settings)
+SUBSTEPS = 12
+ITERATIONS = 1
+GRAVITY = (0.0, 0.0, -9.81)
+
+# GeneratorSettings (opd_core.generator.settings); its other fields default to None = "derive
+# from the mesh size", which the add-on shows as 0
+DENSITY = 1000.0
+
+# ReportSettings (opd_core.report.run); frames None = the scene's frame range (0 in the add-on)
+REPORT_TOLERANCE_PCT = 1.0
+REPORT_MAX_SUBSTEPS = 16
+REPORT_MAX_ITERATIONS = 4
