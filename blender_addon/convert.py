@@ -1,8 +1,9 @@
 """Blender data ↔ core arrays, and the frame ↔ shape-key mapping.
 
-The functions at the top are pure (numpy only) and tested without Blender. The ``*_from_*``
-readers take Blender objects but only use ``foreach_get`` and plain attributes, so any object
-with the same attributes works. Nothing here imports ``bpy``.
+The functions at the top are pure (numpy and the core's numpy-free modules) and tested without
+Blender. The readers take Blender objects but only use ``foreach_get`` and plain attributes, so
+any object with the same attributes works. Nothing here imports ``bpy``. Geometry that is not
+Blender's (transforms, rotations, the ellipsoid preview) is the core's.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import re
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+
+from . import env
 
 #: Every shape key, modifier and file OPD makes carries this prefix; nothing else is touched.
 KEY_PREFIX = "OPD."
@@ -83,28 +86,19 @@ def matrix_to_array(matrix: Any) -> np.ndarray:
     return arr
 
 
-def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a (4, 4) affine matrix to (N, 3) points."""
-    pts = np.asarray(points, dtype=np.float64)
-    return pts @ matrix[:3, :3].T + matrix[:3, 3]
-
-
-def safe_file_name(name: str) -> str:
-    """An object name as a portable file name (``Suzanne.001`` stays, ``a/b`` → ``a_b``)."""
-    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
-    return cleaned or "object"
-
-
 def cache_file_rel(object_name: str) -> str:
-    """Blend-relative path of an object's point cache."""
-    return f"{CACHE_DIR}{safe_file_name(object_name)}.pc2"
+    """Blend-relative path of an object's point cache (the core's portable file-name rule)."""
+    return f"{CACHE_DIR}{env.light_core_module('filenames').safe_file_name(object_name)}.pc2"
 
 
 def frames_to_positions(frames: np.ndarray, vertex_count: int, object_name: str) -> np.ndarray:
-    """Check (F, V, 3) baked positions against the mesh; returns them as contiguous float32."""
+    """Check (F, V, 3) baked positions against the mesh; returns them as contiguous float32.
+
+    Raises the core's ``InputError`` if they do not fit: the user edited the mesh during the bake.
+    """
     arr = np.asarray(frames)
     if arr.ndim != 3 or arr.shape[1:] != (vertex_count, 3):
-        raise ValueError(
+        raise env.light_core_module("errors").InputError(
             f"{object_name}: the baked cache has shape {arr.shape} but the mesh has {vertex_count} "
             f"vertices; the mesh changed since the bake, bake again"
         )
@@ -168,45 +162,3 @@ def get_positions(collection: Any, count: int) -> np.ndarray:
 
 def flat_keyframes(points: Sequence[tuple[float, float]]) -> np.ndarray:
     return np.asarray(points, dtype=np.float32).ravel()
-
-
-def quat_to_matrices(q: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions (w, x, y, z) → (N, 3, 3) rotation matrices."""
-    w, x, y, z = (np.asarray(q, dtype=np.float64)[:, i] for i in range(4))
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
-def ellipsoid_preview(x: np.ndarray, q: np.ndarray, radii: np.ndarray, segments: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """A low-poly mesh of every ellipsoid (centres x, orientations q, semi-axes radii).
-
-    Used when the core has no ``preview`` module. Returns (vertices (N·S, 3) float64 in the frame
-    of ``x``, triangles (N·T, 3) int64): one closed UV sphere of ``segments`` sides per particle,
-    scaled by its radii and rotated by its quaternion.
-    """
-    rings, sides = max(segments // 2, 2), max(segments, 3)
-    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]
-    phi = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
-    ring = np.stack([np.outer(np.sin(theta), np.cos(phi)), np.outer(np.sin(theta), np.sin(phi)),
-                     np.outer(np.cos(theta), np.ones_like(phi))], -1).reshape(-1, 3)
-    unit = np.vstack([[0.0, 0.0, 1.0], ring, [0.0, 0.0, -1.0]])
-    faces = []
-    for j in range(sides):  # caps
-        faces.append((0, 1 + j, 1 + (j + 1) % sides))
-        base = 1 + (rings - 2) * sides
-        faces.append((len(unit) - 1, base + (j + 1) % sides, base + j))
-    for i in range(rings - 2):
-        for j in range(sides):
-            a, b = 1 + i * sides + j, 1 + i * sides + (j + 1) % sides
-            faces.append((a, a + sides, b))
-            faces.append((b, a + sides, b + sides))
-    f = np.asarray(faces, dtype=np.int64)
-    rot = quat_to_matrices(q)
-    local = unit[None, :, :] * np.asarray(radii, dtype=np.float64)[:, None, :]
-    verts = np.einsum("nij,nvj->nvi", rot, local) + np.asarray(x, dtype=np.float64)[:, None, :]
-    n = len(x)
-    all_faces = (f[None, :, :] + (np.arange(n) * len(unit))[:, None, None]).reshape(-1, 3)
-    return verts.reshape(-1, 3), all_faces

@@ -14,6 +14,10 @@ Three ways the add-on can find ``opd_core`` and numba:
 numba's cache must point at a writable per-user folder *before* numba is imported: an
 installed add-on's folder may be read-only, and numba otherwise falls back to folders that may
 not exist.  Importing this module is cheap (no numpy, no numba).
+
+What cannot be found is raised as :class:`MissingDependencyError`, which every operator reports
+(with the fix) like the core's ``OPDError``; any other ``ImportError`` is a bug and shows its
+traceback.
 """
 
 from __future__ import annotations
@@ -34,6 +38,15 @@ PACKAGE = __package__ or "blender_addon"
 
 _core: ModuleType | None = None
 _compiled = False
+
+
+class MissingDependencyError(ImportError):
+    """numba, numpy or the core cannot be imported here; the message says how to install them.
+
+    An ``ImportError`` (so scripts that catch that still do), but its own type so that operators
+    report exactly this and let every other ``ImportError`` through as the bug it is. It lives here,
+    not in the core, because it must be raised and caught when the core cannot be imported.
+    """
 
 
 def user_dir(sub: str) -> Path:
@@ -106,7 +119,7 @@ def _importable(module: str) -> bool:
 
 
 def ensure_dependencies() -> None:
-    """Make numba (and numpy) importable; raise ``ImportError`` with the fix if impossible.
+    """Make numba (and numpy) importable; raise :class:`MissingDependencyError` with the fix if impossible.
 
     Only the legacy add-on unpacks anything; an extension or a development checkout finds numba
     where Blender or pip put it.
@@ -118,7 +131,7 @@ def ensure_dependencies() -> None:
     wheels = sorted(p for p in WHEELS_DIR.glob("*.whl") if _wheel_fits(p.name)) if WHEELS_DIR.is_dir() else []
     if not wheels:
         missing = "numba" if have_numpy else "numpy and numba"
-        raise ImportError(
+        raise MissingDependencyError(
             f"OPD needs {missing} for Blender's Python {sys.version_info.major}.{sys.version_info.minor} "
             f"and this add-on carries no wheels for it; install them with "
             f"'{sys.executable} -m pip install --target <folder> numba' and add <folder> to "
@@ -139,18 +152,32 @@ def ensure_dependencies() -> None:
         sys.path.insert(0, str(target))
     importlib.invalidate_caches()
     if not _importable("numba"):
-        raise ImportError(f"OPD unpacked numba into {target} but it does not import; delete that folder and retry")
+        raise MissingDependencyError(f"OPD unpacked numba into {target} but it does not import; delete that folder and retry")
+
+
+def _core_name() -> str:
+    """Import name of the core: the copy bundled in the add-on, else an installed one."""
+    return f"{PACKAGE}.opd_core" if (ADDON_DIR / "opd_core" / "__init__.py").exists() else "opd_core"
+
+
+def _import_core(name: str) -> ModuleType:
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name != _core_name():
+            raise  # a module missing inside the core is a bug, not the user's setup
+        raise MissingDependencyError(
+            f"OPD's core (opd_core) is neither bundled in {ADDON_DIR} nor installed; install the OPD "
+            f"extension zip or the legacy add-on zip, or run 'pip install -e .' in a checkout"
+        ) from exc
 
 
 def core() -> ModuleType:
-    """The ``opd_core`` package: the copy bundled in the add-on, else an installed one."""
+    """The ``opd_core`` package, with numba and numpy importable (unpacked first if need be)."""
     global _core
     if _core is None:
         ensure_dependencies()
-        if (ADDON_DIR / "opd_core" / "__init__.py").exists():
-            _core = importlib.import_module(f"{PACKAGE}.opd_core")
-        else:
-            _core = importlib.import_module("opd_core")
+        _core = _import_core(_core_name())
         forget_multiprocessing_main()
     return _core
 
@@ -159,6 +186,19 @@ def core_module(name: str) -> Any:
     """A sub-module of the core, e.g. ``core_module("bake")``."""
     pkg = core()
     return importlib.import_module(f"{pkg.__name__}.{name}")
+
+
+def light_core_module(name: str) -> Any:
+    """A numpy-free sub-module of the core (``defaults``, ``errors``, ``filenames``), without
+    unpacking anything: for registering the properties and for reporting that numpy or numba is
+    missing. Any other module needs :func:`core_module`."""
+    return _import_core(f"{_core_name()}.{name}")
+
+
+def opd_error() -> type[Exception]:
+    """The core's ``OPDError``: what operators report instead of raising."""
+    error: type[Exception] = light_core_module("errors").OPDError
+    return error
 
 
 def forget_multiprocessing_main() -> None:

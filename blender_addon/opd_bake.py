@@ -93,7 +93,11 @@ def main(argv: list[str]) -> int:
     from importlib import import_module
 
     package = _ensure_addon()
-    import_module(f"{package}.env").ensure_dependencies()  # convert needs numpy
+    env: Any = import_module(f"{package}.env")
+    try:
+        env.ensure_dependencies()  # convert needs numpy
+    except env.MissingDependencyError as exc:  # numba or numpy missing for this Blender
+        _fail(str(exc))
     convert: Any = import_module(f"{package}.convert")
     scene: Any = bpy.context.scene
     if args.frames is not None:
@@ -142,8 +146,6 @@ if __name__ == "__main__":
         code = main(argv)
     except SystemExit:
         raise
-    except ImportError as exc:  # numba or numpy missing for this Blender
-        _fail(str(exc))
     except BaseException:  # noqa: BLE001 - any failure must give a non-zero exit
         traceback.print_exc()
         _fail("unexpected failure (traceback above); please report it")

@@ -3,30 +3,30 @@ report: error against run time), ``opd.apply_recommendation`` and ``opd.info``.
 
 Each acts on the selected OPD objects, on all of them with ``all=True``, or on the objects named
 in ``objects`` (comma separated; used by scripts). Heavy modules (numpy, numba, the core) are
-imported inside ``execute``/``invoke`` so that registering the add-on stays fast.
+imported inside ``execute``/``invoke`` so that registering the add-on stays fast. Every entry
+point is wrapped in :func:`.reporting.reports_errors`: the core's ``OPDError`` and a missing
+dependency become an ERROR report, anything else is a bug and shows its traceback.
 
-``opd.bake`` is modal in the UI (worker thread + timer: progress bar, status text, Esc cancels);
-in ``blender -b`` and the ``bpy`` module ``INVOKE_DEFAULT`` runs ``execute``, so it bakes
-synchronously and prints progress lines. Nothing in Blender changes until the whole bake has
-succeeded: cancel or failure leaves every object exactly as it was.
+``opd.bake`` is modal in the UI (a :class:`.bake_job.BakeJob` in a worker thread + a timer:
+progress bar, status text, Esc cancels); in ``blender -b`` and the ``bpy`` module
+``INVOKE_DEFAULT`` runs ``execute``, so it bakes synchronously and prints progress lines. Nothing
+in Blender changes until the whole bake has succeeded: cancel or failure leaves every object
+exactly as it was.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
-import threading
 import time
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import bpy
 from bpy.props import BoolProperty, StringProperty
 
 from . import env
-
-#: Shape-key output above this size (MB of .blend) gets a warning recommending the point cache.
-SHAPE_KEY_WARN_MB = 100.0
+from .bake_job import BakeJob
+from .reporting import naming, reports_errors
 
 #: What operator callbacks return (the stubs' literal set).
 Result = set[Literal["RUNNING_MODAL", "CANCELLED", "FINISHED", "PASS_THROUGH", "INTERFACE"]]
@@ -42,57 +42,30 @@ _SCOPE_NAMES = StringProperty(  # type: ignore[valid-type]
 
 
 # ------------------------------------------------------------------ helpers
-def _opd_error_types() -> tuple[type[BaseException], ...]:
-    """Errors that become a report: the core's OPDError, missing dependencies, bad values."""
-    try:
-        return (env.core_module("errors").OPDError, ImportError, ValueError, LookupError)
-    except ImportError:
-        return (ImportError, ValueError, LookupError)
-
-
-def _targets(context: Any, use_all: bool, names: str, roles: tuple[str, ...] = ("SOFT_BODY",)) -> list[Any]:
-    """Objects to act on; raises ``LookupError`` with the fix when there are none."""
-    if names:
+def _targets(op: Any, context: Any, roles: tuple[str, ...] = ("SOFT_BODY",)) -> list[Any]:
+    """The objects ``op`` acts on; raises the core's ``InputError`` with the fix when there are none."""
+    errors = env.light_core_module("errors")
+    if op.objects:
         objs: list[Any] = []
-        for name in [n.strip() for n in names.split(",") if n.strip()]:
+        for name in [n.strip() for n in op.objects.split(",") if n.strip()]:
             obj: Any = bpy.data.objects.get(name)
             if obj is None:
-                raise LookupError(f"{name}: no object of that name in this file; check the spelling")
+                raise errors.InputError(f"{name}: no object of that name in this file; check the spelling")
             objs.append(obj)
         wrong = [o.name for o in objs if o.opd.role not in roles]
         if wrong:
-            raise LookupError(
+            raise errors.InputError(
                 f"{', '.join(wrong)}: OPD role is not Soft Body; set Properties ▸ Physics ▸ OPD ▸ Role to Soft Body"
             )
         return objs
-    pool = context.scene.objects if use_all else context.selected_objects
+    pool = context.scene.objects if op.all else context.selected_objects
     objs = [o for o in pool if o.opd.role in roles]
     if not objs:
-        where = "in this scene" if use_all else "selected"
-        raise LookupError(
+        where = "in this scene" if op.all else "selected"
+        raise errors.InputError(
             f"no OPD soft body {where}; select a mesh and set Properties ▸ Physics ▸ OPD ▸ Role to Soft Body"
         )
     return objs
-
-
-def _targets_or_report(op: Any, context: Any) -> list[Any] | None:
-    """The operator's target objects, or None after reporting why there are none."""
-    try:
-        return _targets(context, op.all, op.objects)
-    except LookupError as exc:
-        op.report({"ERROR"}, str(exc))
-        return None
-
-
-def _colliders(context: Any) -> list[Any]:
-    return [o for o in context.scene.objects if o.opd.role == "COLLIDER"]
-
-
-def _name_in(message: str, objs: list[Any]) -> str:
-    """Make sure the message names an object (the core usually does already)."""
-    if not objs or any(o.name in message for o in objs):
-        return message
-    return f"{objs[0].name}: {message}" if len(objs) == 1 else f"{', '.join(o.name for o in objs)}: {message}"
 
 
 def _fmt_time(seconds: float) -> str:
@@ -101,163 +74,6 @@ def _fmt_time(seconds: float) -> str:
     if seconds < 60:
         return f"{seconds:.0f} s"
     return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
-
-
-def _particle_counts(bake_json: Any) -> dict[str, int]:
-    """{body name: particle count} from the core's bake.json (empty if it cannot be read)."""
-    import json
-
-    try:
-        with open(bake_json, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, TypeError, ValueError):
-        return {}
-    tables = [data] + [v for v in data.values() if isinstance(v, dict)]
-    for table in tables:
-        bodies = table.get("bodies")
-        if isinstance(bodies, list):
-            return {b["name"]: int(b["particles"]) for b in bodies
-                    if isinstance(b, dict) and "name" in b and "particles" in b}
-    return {}
-
-
-# ------------------------------------------------------------------ bake job
-class BakeJob:
-    """A bake of some objects: prepared in the main thread, run anywhere, applied in the main thread."""
-
-    def __init__(self, context: Any, bodies: list[Any]) -> None:
-        env.core()  # numpy, numba and the core first: scene_build needs numpy
-        from . import scene_build
-
-        self.scene_name = context.scene.name
-        self.body_names = [o.name for o in bodies]
-        self.output = context.scene.opd.output
-        self.blend_dir = ""
-        if self.output == "POINT_CACHE":
-            if not bpy.data.filepath:
-                raise LookupError(
-                    f"{', '.join(self.body_names)}: point-cache output goes to //opd_cache/ next to the .blend; "
-                    f"save the .blend first or set Output to Shape Keys"
-                )
-            self.blend_dir = os.path.dirname(bpy.path.abspath("//"))
-        self.scene = scene_build.build_scene(context.scene, bodies, _colliders(context))
-        self.total = int(context.scene.frame_end) - int(context.scene.frame_start) + 1
-        self.frame = 0
-        self.elapsed = 0.0
-        self.remaining = float("nan")
-        self.cancel_requested = False
-        self.result: Any = None
-        self.error: BaseException | None = None
-        self.out_dir = tempfile.mkdtemp(prefix="opd_bake_")
-        self.started = time.perf_counter()
-        self.first_progress: float | None = None
-        self.phase = "preparing"
-        self._thread: threading.Thread | None = None
-
-    # worker side: no bpy here ------------------------------------------------------------
-    def _progress(self, frame: int, total: int, elapsed: float, remaining: float) -> None:
-        if self.first_progress is None:
-            self.first_progress = time.perf_counter() - self.started
-        self.frame, self.total, self.elapsed, self.remaining = int(frame), int(total), float(elapsed), float(remaining)
-
-    def run(self, progress: Callable[[int, int, float, float], None] | None = None,
-            log: Callable[[str], None] | None = None) -> None:
-        bake_mod = env.core_module("bake")
-
-        def on_log(message: str) -> None:
-            self.phase = message
-            if log is not None:
-                log(message)
-
-        def on_progress(frame: int, total: int, elapsed: float, remaining: float) -> None:
-            self._progress(frame, total, elapsed, remaining)
-            if progress is not None:
-                progress(frame, total, elapsed, remaining)
-
-        try:
-            self.result = bake_mod.bake(self.scene, self.out_dir, progress=on_progress,
-                                       cancel=lambda: self.cancel_requested, log=on_log)
-        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
-            self.error = exc
-        env.mark_compiled()
-        env.forget_multiprocessing_main()
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self.run, name="opd-bake", daemon=True)
-        self._thread.start()
-
-    def done(self) -> bool:
-        return self._thread is not None and not self._thread.is_alive()
-
-    # main-thread side ---------------------------------------------------------------------
-    def cancelled(self) -> bool:
-        errors = env.core_module("errors")
-        if isinstance(self.error, errors.BakeCancelled):
-            return True
-        return self.cancel_requested and (self.result is None or self.result.frames_done < self.total)
-
-    def apply(self) -> list[str]:
-        """Write the bake into Blender (all or nothing); returns report lines."""
-        from . import convert, output
-
-        errors = env.core_module("errors")
-        pc2 = env.core_module("pc2")
-        if self.error is not None:
-            raise self.error
-        result = self.result
-        if result.guard is not None:
-            raise result.guard
-        if result.frames_done < self.total:
-            raise errors.OPDError(
-                f"{', '.join(self.body_names)}: the bake stopped after {result.frames_done} of {self.total} frames; "
-                f"nothing was written, bake again"
-            )
-        # read and check every cache before changing anything
-        caches: dict[str, Any] = {}
-        for name in self.body_names:
-            obj: Any = bpy.data.objects.get(name)
-            if obj is None or obj.type != "MESH":
-                raise errors.OPDError(f"{name}: the object was deleted or renamed during the bake; bake again")
-            path = result.pc2_paths.get(name)
-            if path is None:
-                raise errors.OPDError(f"{name}: the bake produced no cache for this object; bake again")
-            data = pc2.read_pc2(path)
-            convert.frames_to_positions(data.positions, len(obj.data.vertices), name)
-            caches[name] = (path, data)
-        particles = _particle_counts(getattr(result, "bake_json", None))
-        lines = []
-        for name, (path, data) in caches.items():
-            obj = bpy.data.objects[name]
-            start = int(round(data.start_frame))
-            if self.output == "POINT_CACHE":
-                rel = convert.cache_file_rel(name)
-                final = os.path.join(self.blend_dir, rel[2:])
-                os.makedirs(os.path.dirname(final), exist_ok=True)
-                tmp = final + ".opd-new"
-                shutil.copyfile(path, tmp)
-                output.remove_outputs(obj, delete_file=os.path.abspath(bpy.path.abspath(obj.opd.cache_file or rel)) != os.path.abspath(final))
-                os.replace(tmp, final)
-                output.attach_point_cache(obj, rel, start)
-                obj.opd.baked_frames = data.frame_count
-            else:
-                output.remove_outputs(obj)
-                output.write_shape_keys(obj, data.positions, start)
-            if name in particles:
-                obj.opd.particle_count = particles[name]
-            summary = f"{name}: baked frames {start}-{start + data.frame_count - 1} to " + (
-                "a point cache" if self.output == "POINT_CACHE" else "shape keys"
-            ) + f" in {self.elapsed:.1f} s ({obj.opd.particle_count} particles)"
-            obj.opd.last_report = summary
-            lines.append(summary)
-            cost = convert.shape_key_cost_mb(data.frame_count, data.vertex_count)
-            if self.output == "SHAPE_KEYS" and cost > SHAPE_KEY_WARN_MB:
-                lines.append(f"warning: {name}: {data.frame_count} shape keys of {data.vertex_count} vertices add "
-                             f"~{cost:.0f} MB to the .blend and make playback heavy; set Output to Point Cache")
-        lines.extend(f"warning: {w}" for w in getattr(result, "warnings", []))
-        return lines
-
-    def cleanup(self) -> None:
-        shutil.rmtree(self.out_dir, ignore_errors=True)
 
 
 # ------------------------------------------------------------------ operators
@@ -271,29 +87,23 @@ class OPD_OT_generate(bpy.types.Operator):
     all: _SCOPE_ALL  # type: ignore[valid-type]
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
-        objs = _targets_or_report(self, context)
-        if objs is None:
-            return {"CANCELLED"}
-        try:
-            env.core()
-            from . import convert, output, scene_build
+        objs = _targets(self, context)
+        env.core()
+        from . import convert, output, scene_build
 
-            generator = env.core_module("generator")
-            try:
-                ellipsoids = env.core_module("preview").ellipsoid_mesh
-            except ImportError:  # older core: the add-on's own low-poly version
-                def ellipsoids(graph: Any, segments: int = 8) -> Any:
-                    return convert.ellipsoid_preview(graph.x, graph.q, graph.radii, segments)
-            results = []
+        generator = env.core_module("generator")
+        preview = env.core_module("preview")
+        transform_points = env.core_module("scene").transform_points
+        results = []
+        try:
             for obj in objs:  # generate all first: nothing is written if one fails
-                vertices, faces = scene_build.mesh_arrays(obj)
-                world = convert.transform_points(convert.matrix_to_array(obj.matrix_world), vertices)
-                graph = generator.generate_graph(world, faces, scene_build.generator_settings(obj))
-                results.append((obj, graph, ellipsoids(graph, segments=8)))
-        except _opd_error_types() as exc:
-            self.report({"ERROR"}, _name_in(str(exc), objs))
-            return {"CANCELLED"}
+                with naming([obj.name]):
+                    vertices, faces = scene_build.mesh_arrays(obj)
+                    world = transform_points(convert.matrix_to_array(obj.matrix_world), vertices)
+                    graph = generator.generate_graph(world, faces, scene_build.generator_settings(obj))
+                results.append((obj, graph, preview.ellipsoid_mesh(graph, segments=8)))
         finally:
             env.forget_multiprocessing_main()
         for obj, graph, (pv, pf) in results:
@@ -321,39 +131,27 @@ class OPD_OT_bake(bpy.types.Operator):
     _job: BakeJob | None = None
     _timer: Any = None
 
-    def _prepare(self, context: Any) -> BakeJob | None:
-        objs = _targets_or_report(self, context)
-        if objs is None:
-            return None
-        try:
+    def _prepare(self, context: Any) -> BakeJob:
+        objs = _targets(self, context)
+        with naming([o.name for o in objs]):
             return BakeJob(context, objs)
-        except LookupError as exc:
-            self.report({"ERROR"}, str(exc))
-        except _opd_error_types() as exc:
-            self.report({"ERROR"}, _name_in(str(exc), objs))
-        return None
 
     def _finish(self, job: BakeJob) -> Result:
-        objs = [o for o in (bpy.data.objects.get(n) for n in job.body_names) if o is not None]
         try:
             if job.cancelled():
                 self.report({"WARNING"}, f"{', '.join(job.body_names)}: bake cancelled; nothing was changed")
                 return {"CANCELLED"}
-            try:
+            with naming(job.body_names):
                 lines = job.apply()
-            except _opd_error_types() as exc:
-                self.report({"ERROR"}, _name_in(str(exc), objs))
-                return {"CANCELLED"}
             for line in lines:
                 self.report({"WARNING"} if line.startswith("warning") else {"INFO"}, line)
             return {"FINISHED"}
         finally:
             job.cleanup()
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
         job = self._prepare(context)
-        if job is None:
-            return {"CANCELLED"}
         if env.first_compile_pending():
             print("OPD: compiling the solver kernels (first bake in this Blender session; "
                   "about 30 s with a cold cache, 1-2 s with a warm one)...", flush=True)
@@ -376,15 +174,14 @@ class OPD_OT_bake(bpy.types.Operator):
                 print(f"OPD: {bpy.data.objects[obj_name].opd.last_report}", flush=True)
         return status
 
+    @reports_errors
     def invoke(self, context: Any, event: Any) -> Result:
         if bpy.app.background or context.window is None:
             return self.execute(context)
         if context.scene.opd.is_baking:
-            self.report({"ERROR"}, "an OPD bake is already running; wait for it or press Esc to cancel it")
-            return {"CANCELLED"}
+            raise env.light_core_module("errors").InputError(
+                "an OPD bake is already running; wait for it or press Esc to cancel it")
         job = self._prepare(context)
-        if job is None:
-            return {"CANCELLED"}
         self._job = job
         job.start()
         wm = context.window_manager
@@ -426,6 +223,7 @@ class OPD_OT_bake(bpy.types.Operator):
         context.scene.opd.is_baking = False
         context.scene.opd.status = ""
 
+    @reports_errors
     def modal(self, context: Any, event: Any) -> Result:
         job = self._job
         if job is None:
@@ -455,16 +253,12 @@ class OPD_OT_free_bake(bpy.types.Operator):
     all: _SCOPE_ALL  # type: ignore[valid-type]
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
-        objs = _targets_or_report(self, context)
-        if objs is None:
-            return {"CANCELLED"}
-        try:
-            env.ensure_dependencies()
-            from . import output
-        except ImportError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+        objs = _targets(self, context)
+        env.ensure_dependencies()  # output needs numpy
+        from . import output
+
         for obj in objs:
             output.remove_outputs(obj)
             output.remove_preview(obj)
@@ -484,10 +278,9 @@ class OPD_OT_info(bpy.types.Operator):
     all: _SCOPE_ALL  # type: ignore[valid-type]
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
-        objs = _targets_or_report(self, context)
-        if objs is None:
-            return {"CANCELLED"}
+        objs = _targets(self, context)
         for obj in objs:
             o = obj.opd
             where = f"point cache {o.cache_file}" if o.cache_file else (
@@ -515,33 +308,30 @@ class OPD_OT_report(bpy.types.Operator):
     all: _SCOPE_ALL  # type: ignore[valid-type]
     objects: _SCOPE_NAMES  # type: ignore[valid-type]
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
         import json
 
-        objs = _targets_or_report(self, context)
-        if objs is None:
-            return {"CANCELLED"}
+        objs = _targets(self, context)
         s = context.scene.opd
-        try:
-            env.core()
-            from . import scene_build
+        env.core()
+        from . import scene_build
 
-            report = env.core_module("report")
-            scene = scene_build.build_scene(context.scene, objs, _colliders(context))
-            settings = report.ReportSettings(
-                frames=s.report_frames or None, tolerance_pct=100.0 * s.report_tolerance,
-                max_substeps=s.report_max_substeps, max_iterations=s.report_max_iterations,
-                repeats=2, workers=1,  # in-process: Blender's executable cannot host spawned workers
-            )
-            if bpy.data.filepath:
-                out_dir = os.path.join(os.path.dirname(bpy.path.abspath("//")), "opd_report")
-            else:
-                out_dir = tempfile.mkdtemp(prefix="opd_report_")
-            result = report.run_report(scene, out_dir, settings,
-                                       progress=lambda msg: print(f"OPD report: {msg}", flush=True))
-        except _opd_error_types() as exc:
-            self.report({"ERROR"}, _name_in(str(exc), objs))
-            return {"CANCELLED"}
+        report = env.core_module("report")
+        try:
+            with naming([o.name for o in objs]):
+                scene = scene_build.build_scene(context.scene, objs, scene_build.collider_objects(context.scene))
+                settings = report.ReportSettings(
+                    frames=s.report_frames or None, tolerance_pct=100.0 * s.report_tolerance,
+                    max_substeps=s.report_max_substeps, max_iterations=s.report_max_iterations,
+                    repeats=2, workers=1,  # in-process: Blender's executable cannot host spawned workers
+                )
+                if bpy.data.filepath:
+                    out_dir = os.path.join(os.path.dirname(bpy.path.abspath("//")), "opd_report")
+                else:
+                    out_dir = tempfile.mkdtemp(prefix="opd_report_")
+                result = report.run_report(scene, out_dir, settings,
+                                           progress=lambda msg: print(f"OPD report: {msg}", flush=True))
         finally:
             env.forget_multiprocessing_main()
         table = report.format_table(result)
@@ -586,14 +376,15 @@ class OPD_OT_apply_recommendation(bpy.types.Operator):
     bl_label = "Apply Recommendation"
     bl_options = {"REGISTER", "UNDO"}
 
+    @reports_errors
     def execute(self, context: Any) -> Result:
         import json
 
         s = context.scene.opd
         rec = json.loads(s.report_json).get("recommendation") if s.report_json else None
         if not rec:
-            self.report({"ERROR"}, "no recommendation: run the quality report first (and get a converged reference)")
-            return {"CANCELLED"}
+            raise env.light_core_module("errors").InputError(
+                "no recommendation: run the quality report first (and get a converged reference)")
         s.substeps, s.iterations = int(rec["substeps"]), int(rec["iterations"])
         self.report({"INFO"}, f"substeps = {s.substeps}, iterations = {s.iterations}")
         return {"FINISHED"}

@@ -1,5 +1,8 @@
 """Writing baked frames into Blender and removing exactly what OPD wrote.
 
+:func:`write_bake` replaces an object's OPD output with a finished bake, as shape keys or as a
+PC2 file next to the .blend played by a Mesh Cache modifier; :func:`remove_outputs` frees it.
+
 Shape keys are written with ``foreach_set`` and keyed with F-curves built directly (no
 operators), on both keyframe APIs: ``Action.fcurves`` (Blender < 4.4) and layered actions with
 slots and channel bags (4.4+, the only one in 5.0). Everything OPD creates is recognisable by
@@ -10,6 +13,7 @@ name (:data:`convert.KEY_PREFIX`, :data:`convert.MODIFIER_NAME`) plus the bookke
 from __future__ import annotations
 
 import os
+import shutil
 from typing import Any
 
 import bpy
@@ -221,6 +225,38 @@ def write_preview(context: Any, obj: Any, vertices: np.ndarray, faces: np.ndarra
 
 
 # ------------------------------------------------------------------ all of it
+def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_frame: int, blend_dir: str) -> None:
+    """Replace OPD's output of ``obj`` with a bake of (F, V, 3) object-space ``positions``.
+
+    Parameters
+    ----------
+    mode : str
+        ``"POINT_CACHE"``: ``pc2_path`` (the bake's file of the same frames) is copied to
+        ``blend_dir/opd_cache/`` and played by a Mesh Cache modifier; ``"SHAPE_KEYS"``: one shape
+        key per frame.
+    start_frame : int
+        Scene frame of ``positions[0]``.
+    blend_dir : str
+        Folder of the saved .blend (point cache only).
+    """
+    if mode != "POINT_CACHE":
+        remove_outputs(obj)
+        write_shape_keys(obj, positions, start_frame)
+        return
+    rel = convert.cache_file_rel(obj.name)
+    final = os.path.join(blend_dir, rel[2:])
+    os.makedirs(os.path.dirname(final), exist_ok=True)
+    # copy beside the target first, then swap it in with one rename: a failed copy leaves the
+    # old cache playing; the old file is deleted only if it is not the one being replaced
+    tmp = final + ".opd-new"
+    shutil.copyfile(pc2_path, tmp)
+    old = os.path.abspath(bpy.path.abspath(obj.opd.cache_file or rel))
+    remove_outputs(obj, delete_file=old != os.path.abspath(final))
+    os.replace(tmp, final)
+    attach_point_cache(obj, rel, start_frame)
+    obj.opd.baked_frames = len(positions)
+
+
 def remove_outputs(obj: Any, delete_file: bool = True) -> None:
     """Free bake: remove OPD's keys, modifier, cache file and bookkeeping; nothing else."""
     remove_shape_keys(obj)

@@ -113,6 +113,11 @@ def solver_settings(scene: Any) -> Any:
     )
 
 
+def collider_objects(scene: Any) -> list[Any]:
+    """The scene's objects whose OPD role is Collider."""
+    return [o for o in scene.objects if o.opd.role == "COLLIDER"]
+
+
 def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any]) -> Any:
     """The core ``Scene`` for ``bodies`` (soft-body objects) and ``colliders`` in ``scene``."""
     scene_mod = env.core_module("scene")

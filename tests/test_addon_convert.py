@@ -1,30 +1,36 @@
-"""The add-on's pure functions (Blender data ↔ arrays, frame ↔ key mapping), without Blender.
+"""The add-on's pure functions (Blender data ↔ arrays, frame ↔ key mapping, errors → reports),
+without Blender.
 
-``blender_addon/__init__.py`` imports ``bpy``, so the Blender-free modules are loaded by path.
+``blender_addon/__init__.py`` imports ``bpy``, so the Blender-free modules are imported from a
+stand-in package ``opd_addon`` whose ``__init__`` never runs.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from opd_core.errors import InputError, StabilityError
+
 ADDON = Path(__file__).resolve().parents[1] / "blender_addon"
 
 
 def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"opd_addon_{name}", ADDON / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    if "opd_addon" not in sys.modules:
+        package = types.ModuleType("opd_addon")
+        package.__path__ = [str(ADDON)]
+        sys.modules["opd_addon"] = package
+    return importlib.import_module(f"opd_addon.{name}")
 
 
 convert = _load("convert")
 env = _load("env")
+reporting = _load("reporting")
 
 
 class _Collection:
@@ -91,12 +97,15 @@ def test_parse_names():
 
 
 def test_matrix_and_transform():
+    from opd_core.scene import transform_points  # what opd.generate applies to the mesh
+
     m = np.eye(4)
     m[:3, :3] = np.diag([2.0, 1.0, 0.5])
     m[:3, 3] = [1.0, 2.0, 3.0]
     arr = convert.matrix_to_array(m.tolist())
+    assert arr.dtype == np.float64 and arr.shape == (4, 4)
     pts = np.array([[1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])
-    np.testing.assert_allclose(convert.transform_points(arr, pts), [[3.0, 3.0, 3.5], [1.0, 2.0, 3.0]])
+    np.testing.assert_allclose(transform_points(arr, pts), [[3.0, 3.0, 3.5], [1.0, 2.0, 3.0]])
     with pytest.raises(ValueError):
         convert.matrix_to_array([[1, 0], [0, 1]])
 
@@ -124,38 +133,19 @@ def test_positions_round_trip_and_shape_check():
     np.testing.assert_array_equal(convert.get_positions(coll, 5), pos.astype(np.float32))
     frames = np.zeros((3, 5, 3), dtype=np.float64)
     assert convert.frames_to_positions(frames, 5, "Obj").dtype == np.float32
-    with pytest.raises(ValueError, match="Obj.*bake again"):
+    with pytest.raises(InputError, match="Obj.*bake again"):  # a user's edit during the bake: reported
         convert.frames_to_positions(frames, 6, "Obj")
 
 
 def test_cache_paths_are_blend_relative_and_portable():
     assert convert.cache_file_rel("Suzanne") == "//opd_cache/Suzanne.pc2"
     assert convert.cache_file_rel("a/b c") == "//opd_cache/a_b_c.pc2"
-    assert convert.safe_file_name("...") == "object"
+    assert convert.cache_file_rel("...") == "//opd_cache/object.pc2"
 
 
 def test_shape_key_cost_matches_measurement():
     # DESIGN: 250 frames of an 8k-vertex mesh cost 26 MB (≈ 1.3 MB per 1k vertices per 100 frames)
     assert 20 < convert.shape_key_cost_mb(250, 8000) < 40
-
-
-def test_ellipsoid_preview_is_on_the_ellipsoids():
-    x = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
-    q = np.array([[1.0, 0.0, 0.0, 0.0], [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]])
-    radii = np.array([[1.0, 0.5, 0.25], [1.0, 0.5, 0.25]])
-    v, f = convert.ellipsoid_preview(x, q, radii, segments=8)
-    assert f.max() < len(v) and f.min() >= 0 and f.shape[1] == 3
-    per = len(v) // 2
-    rot = convert.quat_to_matrices(q)
-    for i in range(2):
-        local = (v[i * per:(i + 1) * per] - x[i]) @ rot[i]  # into the particle frame
-        np.testing.assert_allclose(((local / radii[i]) ** 2).sum(1), 1.0, atol=1e-12)
-
-
-def test_quaternions_match_rotation_convention():
-    # 90° about z maps x to y (w, x, y, z order, like mathutils)
-    r = convert.quat_to_matrices(np.array([[np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]]))[0]
-    np.testing.assert_allclose(r @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
 
 
 @pytest.mark.parametrize("name,fits", [
@@ -181,3 +171,83 @@ def test_numba_cache_goes_to_a_per_user_folder(tmp_path, monkeypatch):
     assert os.environ["NUMBA_CACHE_DIR"] == str(folder)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
     assert env.configure_numba_cache() == tmp_path / "mine"  # the user's choice wins
+
+
+# ------------------------------------------------------------------ errors → reports
+class _Operator:
+    """Stands in for an operator: records what it reports."""
+
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((kind, message))
+
+
+def _operator_raising(exc):
+    @reporting.reports_errors
+    def execute(self, context):
+        raise exc
+
+    return execute
+
+
+@pytest.mark.parametrize("exc", [
+    InputError("Cube: max_radius = -1 must be > 0; give a positive radius"),
+    StabilityError("Cube: the guard stopped frame 3; raise substeps", frame=3),
+    env.MissingDependencyError("OPD needs numba; install it with pip"),
+])
+def test_user_errors_become_an_error_report_and_cancel(exc):
+    op = _Operator()
+    assert _operator_raising(exc)(op, None) == {"CANCELLED"}
+    assert op.reports == [({"ERROR"}, str(exc))]
+
+
+@pytest.mark.parametrize("exc", [ValueError("bug"), KeyError("bug"), LookupError("bug"), ImportError("bug")])
+def test_other_errors_are_bugs_and_surface(exc):
+    op = _Operator()
+    with pytest.raises(type(exc)) as raised:
+        _operator_raising(exc)(op, None)
+    assert raised.value is exc and op.reports == []
+
+
+def test_a_finished_operator_passes_through_with_its_own_signature():
+    @reporting.reports_errors
+    def execute(self, context):
+        self.report({"INFO"}, "done")
+        return {"FINISHED"}
+
+    @reporting.reports_errors
+    def modal(self, context, event):
+        return {"PASS_THROUGH"} if event == "TIMER" else {"RUNNING_MODAL"}
+
+    op = _Operator()
+    assert execute(op, None) == {"FINISHED"} and op.reports == [({"INFO"}, "done")]
+    assert modal(op, None, "TIMER") == {"PASS_THROUGH"}
+    # Blender checks the number of positional arguments when it registers an operator
+    assert (execute.__code__.co_argcount, modal.__code__.co_argcount) == (2, 3)
+    assert (execute.__name__, modal.__name__) == ("execute", "modal")
+
+
+def test_naming_adds_the_objects_only_where_the_message_names_none():
+    with pytest.raises(InputError) as raised:
+        with reporting.naming(["Cube", "Ball"]):
+            raise InputError("the mesh has no volume; close it")
+    assert str(raised.value) == "Cube, Ball: the mesh has no volume; close it"
+    with pytest.raises(StabilityError) as guard:
+        with reporting.naming(["Cube", "Ball"]):
+            raise StabilityError("body Ball: NaN at frame 4", frame=4, particle=7)
+    assert str(guard.value) == "body Ball: NaN at frame 4"  # names one already: unchanged
+    with pytest.raises(StabilityError) as guard:
+        with reporting.naming(["Cube"]):
+            raise StabilityError("NaN at frame 4", frame=4, particle=7)
+    assert str(guard.value) == "Cube: NaN at frame 4" and (guard.value.frame, guard.value.particle) == (4, 7)
+    with pytest.raises(ValueError, match="^bug$"):  # not the user's: left alone
+        with reporting.naming(["Cube"]):
+            raise ValueError("bug")
+
+
+def test_missing_core_is_a_missing_dependency(monkeypatch):
+    monkeypatch.setattr(env, "_core_name", lambda: "opd_core_not_installed")
+    with pytest.raises(env.MissingDependencyError, match="pip install -e"):
+        env.light_core_module("errors")

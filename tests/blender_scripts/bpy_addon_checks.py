@@ -67,6 +67,7 @@ results["checks"]["register_imports_nothing_heavy"] = {
     "ok": not heavy, "detail": f"imported at register: {heavy}; enable took {results['timings']['install']:.2f} s"}
 env = importlib.import_module(f"{PKG}.env")
 operators = importlib.import_module(f"{PKG}.operators")
+bake_job = importlib.import_module(f"{PKG}.bake_job")
 scene_build = importlib.import_module(f"{PKG}.scene_build")
 convert = importlib.import_module(f"{PKG}.convert")
 results["numba_cache_dir"] = os.environ.get("NUMBA_CACHE_DIR", "")
@@ -227,18 +228,18 @@ def _rebake() -> None:
 @check("cancel_leaves_object_as_it_was")
 def _cancel() -> str:
     before = snapshot()
-    original = operators.BakeJob._progress
+    original = bake_job.BakeJob._progress
 
     def progress_then_cancel(self: Any, frame: int, total: int, elapsed: float, remaining: float) -> None:
         original(self, frame, total, elapsed, remaining)
         if frame >= 3:
             self.cancel_requested = True  # what Esc does in the UI
 
-    operators.BakeJob._progress = progress_then_cancel
+    bake_job.BakeJob._progress = progress_then_cancel
     try:
         status = bpy.ops.opd.bake(objects="Suzanne")
     finally:
-        operators.BakeJob._progress = original
+        bake_job.BakeJob._progress = original
     assert status == {"CANCELLED"}, status
     after = snapshot()
     assert after == before, f"changed: {before} -> {after}"
@@ -258,6 +259,65 @@ def _error() -> str:
         obj.opd.pin_group = ""
     assert "Suzanne" in message and "NoSuchGroup" in message, message
     assert snapshot() == before
+    return message.strip()
+
+
+@check("every_operator_entry_point_reports_errors")
+def _decorated() -> str:
+    entry = [(cls, m) for cls in operators.classes for m in ("execute", "invoke", "modal") if m in vars(cls)]
+    bare = [f"{cls.__name__}.{m}" for cls, m in entry if getattr(vars(cls)[m], "__wrapped__", None) is None]
+    assert not bare, f"not wrapped in reporting.reports_errors: {bare}"
+    return f"{len(entry)} entry points"
+
+
+def _generate_with_mesh_arrays(planted: Callable[[Any], Any]) -> tuple[str, set[str], list[Any]]:
+    """Run opd.generate with scene_build.mesh_arrays replaced: (bpy.ops error text, status and
+    reports of a direct call of the operator's execute)."""
+    original = scene_build.mesh_arrays
+    scene_build.mesh_arrays = planted
+    try:
+        try:
+            bpy.ops.opd.generate(objects="Suzanne")
+            message = ""
+        except RuntimeError as exc:  # how bpy.ops surfaces both an ERROR report and an exception
+            message = str(exc)
+        reports: list[Any] = []
+        op = type("Op", (), {"all": False, "objects": "Suzanne",
+                             "report": lambda self, kind, text: reports.append((sorted(kind), text))})()
+        try:
+            status = operators.OPD_OT_generate.execute(op, bpy.context)
+        except ValueError:
+            status = {"RAISED"}
+    finally:
+        scene_build.mesh_arrays = original
+    return message, status, reports
+
+
+@check("value_error_in_an_operator_surfaces_as_a_bug")
+def _bug_surfaces() -> str:
+    count = obj.opd.particle_count
+
+    def planted(o: Any) -> Any:
+        raise ValueError("planted bug")
+
+    message, status, reports = _generate_with_mesh_arrays(planted)
+    assert "Traceback" in message and "ValueError: planted bug" in message, message
+    assert status == {"RAISED"} and reports == [], (status, reports)
+    assert obj.opd.particle_count == count
+    return message.splitlines()[0]
+
+
+@check("opd_error_in_an_operator_is_an_error_report_and_cancels")
+def _user_error_reported() -> str:
+    errors = env.core_module("errors")
+
+    def planted(o: Any) -> Any:
+        raise errors.InputError("the mesh is planted; fix it")
+
+    message, status, reports = _generate_with_mesh_arrays(planted)
+    assert message == "Error: Suzanne: the mesh is planted; fix it\n", message  # no traceback: a report
+    assert status == {"CANCELLED"}, status
+    assert reports == [(["ERROR"], "Suzanne: the mesh is planted; fix it")], reports
     return message.strip()
 
 
