@@ -3,6 +3,10 @@
 Material and generator settings carry the names of the scene file (``examples/*.toml``), so a
 script can copy one into the other. Generator values of 0 mean "derive from the mesh size", like
 an unset key in the scene file.
+
+Defaults are the core's (:mod:`opd_core.defaults`, which its settings dataclasses read too), so a
+new object bakes like a scene file that leaves the keys unset. That module needs no numpy:
+properties are defined when the add-on is enabled, before numpy may be importable.
 """
 
 from __future__ import annotations
@@ -17,6 +21,11 @@ from bpy.props import (
     PointerProperty,
     StringProperty,
 )
+
+from . import env
+
+#: The core's defaults (numpy-free).
+D = env.light_core_module("defaults")
 
 ROLE_ITEMS = [
     ("NONE", "None", "Not simulated by OPD"),
@@ -40,27 +49,28 @@ class OPD_PG_object(bpy.types.PropertyGroup):
     stiffness: FloatProperty(  # type: ignore[valid-type]
         name="Stiffness",
         description="Shape stiffness: 0 is jelly, 1 is rigid; independent of substeps and iterations",
-        default=0.5, min=0.0, max=1.0, subtype="FACTOR",
+        default=D.STIFFNESS, min=0.0, max=1.0, subtype="FACTOR",
     )
     density: FloatProperty(  # type: ignore[valid-type]
         name="Density", description="Mass per volume of the particles (water is 1000 kg/m³)",
-        default=1000.0, min=1e-3, soft_max=20000.0,
+        default=D.DENSITY, min=1e-3, soft_max=20000.0,
     )
     friction: FloatProperty(  # type: ignore[valid-type]
         name="Friction", description="Coulomb friction coefficient against the ground, colliders and other bodies",
-        default=0.5, min=0.0, soft_max=2.0,
+        default=D.STATIC_FRICTION, min=0.0, soft_max=2.0,
     )
     damping: FloatProperty(  # type: ignore[valid-type]
         name="Damping",
         description="Removes the non-rigid part of the velocity each step: 0 keeps every wobble, 1 removes it",
-        default=0.05, min=0.0, max=0.99, subtype="FACTOR",
+        default=D.DAMPING, min=0.0, max=0.99, subtype="FACTOR",
     )
     bounce: FloatProperty(  # type: ignore[valid-type]
         name="Bounce", description="How much of the impact speed survives a collision (restitution-like)",
-        default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+        default=D.BOUNCE, min=0.0, max=1.0, subtype="FACTOR",
     )
     self_collision: BoolProperty(  # type: ignore[valid-type]
-        name="Self Collision", description="Particles of this object collide with each other", default=True
+        name="Self Collision", description="Particles of this object collide with each other",
+        default=D.SELF_COLLISION,
     )
     pin_group: StringProperty(  # type: ignore[valid-type]
         name="Pin Group",
@@ -102,20 +112,22 @@ class OPD_PG_scene(bpy.types.PropertyGroup):
 
     substeps: IntProperty(  # type: ignore[valid-type]
         name="Substeps", description="Solver steps per frame; more is stiffer and more stable (prefer over iterations)",
-        default=12, min=1, soft_max=256,
+        default=D.SUBSTEPS, min=1, soft_max=256,
     )
     iterations: IntProperty(  # type: ignore[valid-type]
-        name="Iterations", description="Constraint iterations per substep", default=1, min=1, soft_max=32
+        name="Iterations", description="Constraint iterations per substep", default=D.ITERATIONS, min=1,
+        soft_max=32,
     )
     gravity: FloatVectorProperty(  # type: ignore[valid-type]
-        name="Gravity", description="Gravity acceleration (z up)", default=(0.0, 0.0, -9.81),
+        name="Gravity", description="Gravity acceleration (z up)", default=D.GRAVITY,
         size=3, subtype="ACCELERATION", unit="ACCELERATION",
     )
     use_ground: BoolProperty(  # type: ignore[valid-type]
         name="Ground", description="Collide with an infinite horizontal ground plane", default=True
     )
     ground_height: FloatProperty(  # type: ignore[valid-type]
-        name="Ground Height", description="Height (world z) of the ground plane", default=0.0, unit="LENGTH"
+        name="Ground Height", description="Height (world z) of the ground plane", default=D.GROUND_HEIGHT,
+        unit="LENGTH",
     )
     output: EnumProperty(  # type: ignore[valid-type]
         name="Output", description="Where baked frames go", items=OUTPUT_ITEMS, default="SHAPE_KEYS"
@@ -123,15 +135,15 @@ class OPD_PG_scene(bpy.types.PropertyGroup):
     # quality report (opd.report): what it sweeps, and its last result
     report_tolerance: FloatProperty(  # type: ignore[valid-type]
         name="Tolerance", description="Acceptable RMS vertex error, as a fraction of the bounding-box diagonal",
-        default=0.01, min=1e-6, max=1.0, soft_max=0.1, precision=3,
+        default=D.REPORT_TOLERANCE_PCT / 100.0, min=1e-6, max=1.0, soft_max=0.1, precision=3,
     )
     report_max_substeps: IntProperty(  # type: ignore[valid-type]
         name="Max Substeps", description="Largest substep count the quality report tests (powers of two from 1)",
-        default=16, min=1, soft_max=128,
+        default=D.REPORT_MAX_SUBSTEPS, min=1, soft_max=128,
     )
     report_max_iterations: IntProperty(  # type: ignore[valid-type]
         name="Max Iterations", description="Largest iteration count the quality report tests (powers of two from 1)",
-        default=4, min=1, soft_max=32,
+        default=D.REPORT_MAX_ITERATIONS, min=1, soft_max=32,
     )
     report_frames: IntProperty(  # type: ignore[valid-type]
         name="Report Frames", description="Frames the quality report simulates (0 = the scene's frame range)",

@@ -56,6 +56,7 @@ def _assert(checks, name):
 @pytest.mark.parametrize("name", [
     "install",
     "register_imports_nothing_heavy",
+    "property_defaults_equal_core_dataclasses",
     "generate",
     "core_reference_bake",
     "bake_shape_keys",

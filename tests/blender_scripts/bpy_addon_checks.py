@@ -62,7 +62,10 @@ if not hasattr(bpy.ops.opd, "bake") or not hasattr(bpy.types.Object, "opd"):
     finish()
     sys.exit(0)
 results["checks"]["install"] = {"ok": True, "detail": installed_dir}
-heavy = [m for m in ("numba", "scipy", f"{PKG}.opd_core", f"{PKG}.output") if m in sys.modules]
+# the properties' defaults come from the core's numpy-free opd_core.defaults; nothing else of it yet
+light_core = {f"{PKG}.opd_core", f"{PKG}.opd_core.defaults", f"{PKG}.opd_core.errors"}
+heavy = [m for m in ("numba", "scipy", f"{PKG}.output") if m in sys.modules]
+heavy += sorted(m for m in sys.modules if m.startswith(f"{PKG}.opd_core") and m not in light_core)
 results["checks"]["register_imports_nothing_heavy"] = {
     "ok": not heavy, "detail": f"imported at register: {heavy}; enable took {results['timings']['install']:.2f} s"}
 env = importlib.import_module(f"{PKG}.env")
@@ -137,6 +140,62 @@ def evaluated(frame: int) -> np.ndarray:
 
 user_state = {"UserKey": convert.get_positions(user_key.data, V).copy().tobytes()}
 reference: dict[str, Any] = {}
+
+
+@check("property_defaults_equal_core_dataclasses")
+def _defaults() -> str:
+    import dataclasses
+    import math
+
+    solver, generator = env.core_module("solver"), env.core_module("generator")
+    report = env.core_module("report")
+    # (obj.opd or scene.opd, property, dataclass, field, Blender value per core value); a property
+    # of 0 stands for the core's None ("derive it"). Friction sets static and dynamic alike.
+    pairs = [
+        ("object", "stiffness", solver.Material, "stiffness", 1.0),
+        ("object", "damping", solver.Material, "damping", 1.0),
+        ("object", "bounce", solver.Material, "bounce", 1.0),
+        ("object", "friction", solver.Material, "static_friction", 1.0),
+        ("object", "self_collision", solver.Material, "self_collision", 1.0),
+        ("object", "density", generator.GeneratorSettings, "density", 1.0),
+        ("object", "max_radius", generator.GeneratorSettings, "max_radius", 1.0),
+        ("object", "num_candidate_centers", generator.GeneratorSettings, "num_candidate_centers", 1.0),
+        ("object", "max_distance_neighbors", generator.GeneratorSettings, "max_distance_neighbors", 1.0),
+        ("object", "max_num_neighbors", generator.GeneratorSettings, "max_num_neighbors", 1.0),
+        ("scene", "substeps", solver.SolverSettings, "substeps", 1.0),
+        ("scene", "iterations", solver.SolverSettings, "iterations", 1.0),
+        ("scene", "gravity", solver.SolverSettings, "gravity", 1.0),
+        ("scene", "ground_height", solver.Ground, "height", 1.0),
+        ("scene", "report_tolerance", report.ReportSettings, "tolerance_pct", 0.01),  # a fraction, not %
+        ("scene", "report_max_substeps", report.ReportSettings, "max_substeps", 1.0),
+        ("scene", "report_max_iterations", report.ReportSettings, "max_iterations", 1.0),
+        ("scene", "report_frames", report.ReportSettings, "frames", 1.0),
+    ]
+    def same(got: Any, want: Any) -> bool:
+        if isinstance(want, bool) or isinstance(got, bool):
+            return got is want  # else True == 1
+        return math.isclose(got, want, rel_tol=1e-6)  # Blender stores float properties as float32
+
+    fresh = {"object": bpy.data.objects.new("OPD defaults", None), "scene": bpy.data.scenes.new("OPD defaults")}
+    wrong = []
+    try:
+        for owner, prop, cls, name, scale in pairs:
+            value = getattr(fresh[owner].opd, prop)
+            got = list(value) if prop == "gravity" else [value]
+            default = {f.name: f.default for f in dataclasses.fields(cls)}[name]
+            if default is None:
+                want = [0]
+            elif isinstance(default, tuple):
+                want = list(default)
+            else:
+                want = [default * scale if isinstance(default, float) else default]
+            if len(got) != len(want) or not all(same(g, w) for g, w in zip(got, want)):
+                wrong.append(f"{owner}.opd.{prop} = {got} but {cls.__name__}.{name} = {default!r}")
+    finally:
+        bpy.data.objects.remove(fresh["object"])
+        bpy.data.scenes.remove(fresh["scene"])
+    assert not wrong, wrong
+    return f"{len(pairs)} properties"
 
 
 @check("generate")
