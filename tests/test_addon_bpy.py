@@ -56,6 +56,7 @@ def _assert(checks, name):
 @pytest.mark.parametrize("name", [
     "install",
     "register_imports_nothing_heavy",
+    "property_defaults_equal_core_dataclasses",
     "generate",
     "core_reference_bake",
     "bake_shape_keys",
@@ -65,6 +66,9 @@ def _assert(checks, name):
     "rebake_replaces_only_opd_keys",
     "cancel_leaves_object_as_it_was",
     "error_reports_object_and_fix_and_changes_nothing",
+    "every_operator_entry_point_reports_errors",
+    "value_error_in_an_operator_surfaces_as_a_bug",
+    "opd_error_in_an_operator_is_an_error_report_and_cancels",
     "info_operator",
     "quality_report_operator",
     "free_bake_removes_exactly_opd_data",
