@@ -39,3 +39,20 @@ def safe_file_name(name: str) -> str:
     if cleaned.split(".", 1)[0].upper() in _RESERVED:
         return "_" + cleaned
     return cleaned
+
+
+def unique_file_names(names: list[str]) -> list[str]:
+    """:func:`safe_file_name` of each of ``names``, made unique without regard to case (file
+    systems on Windows and macOS ignore it): a later name that would repeat an earlier one
+    gets ``-2``, ``-3``, ... (``Ball A`` and ``Ball_A`` give ``Ball_A`` and ``Ball_A-2``)."""
+    taken: set[str] = set()
+    out = []
+    for name in names:
+        base = safe_file_name(name)
+        candidate, k = base, 1
+        while candidate.lower() in taken:
+            k += 1
+            candidate = f"{base}-{k}"
+        taken.add(candidate.lower())
+        out.append(candidate)
+    return out

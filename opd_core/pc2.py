@@ -155,6 +155,14 @@ class Pc2Writer:
         """Re-open a partial stream, keep its first ``frames`` frames and append after them."""
         return cls(path, vertex_count, start_frame, sample_rate, temp_path=temp_path, _resume_frames=frames)
 
+    @staticmethod
+    def truncate(temp_path: str | os.PathLike[str], frames: int) -> None:
+        """Cut a partial stream (the temporary file of a writer that was not closed) back to its
+        first ``frames`` frames, for a later :meth:`resume`."""
+        with open(temp_path, "rb") as f:
+            vertex_count = HEADER.unpack(f.read(HEADER_SIZE))[2]
+        os.truncate(temp_path, HEADER_SIZE + int(frames) * vertex_count * 12)
+
     def _header(self, frames: int) -> bytes:
         return HEADER.pack(SIGNATURE, VERSION, self.vertex_count, self.start_frame, self.sample_rate, frames)
 

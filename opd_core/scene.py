@@ -138,8 +138,8 @@ class BodySpec:
     Attributes
     ----------
     name : str
-        Unique in the scene (case-insensitively); names the output ``<name>.pc2`` (characters
-        a file name cannot hold become ``_``).
+        Unique in the scene (case-insensitively); names the output ``<name>.pc2``, made a
+        portable file name by :func:`opd_core.filenames.unique_file_names`.
     vertices : (V, 3) float64
         Mesh vertices in the mesh's local coordinates.
     faces : (F, 3) int64

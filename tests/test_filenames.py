@@ -38,3 +38,13 @@ def test_safe_file_names_are_portable_and_a_second_pass_changes_nothing(name):
     assert out and all(c in PORTABLE for c in out), out
     assert not out.startswith(".") and not out.endswith((".", "_")), out
     assert safe_file_name(out) == out
+
+
+def test_unique_file_names_tell_apart_names_that_meet():
+    from opd_core.filenames import unique_file_names
+
+    names = ["Ball A", "Ball_A", "ball_a", "立方体", "球体", "Ball_A-2"]
+    out = unique_file_names(names)
+    assert out == ["Ball_A", "Ball_A-2", "ball_a-3", "object", "object-2", "Ball_A-2-2"]
+    assert len({o.lower() for o in out}) == len(out)
+    assert unique_file_names(["bunny"]) == ["bunny"]

@@ -2,13 +2,13 @@
 
 A run *is* a bake (:func:`opd_core.bake.bake` into a temporary folder), so the report measures
 exactly what users get: the same solver, the same skinning, the same float32 PC2 output. The
-particle graphs are generated once in :func:`prepare_scene` and attached to the scene, so every
-run, on any worker, simulates the same particles.
+particle graphs are generated once in :func:`prepare_scene` (the bake's own
+:func:`opd_core.bake.prepare`) and attached to the scene, so every run, on any worker, simulates
+the same particles.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import tempfile
 from dataclasses import dataclass, field
@@ -63,8 +63,9 @@ class RunResult:
 
 
 def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
-    """Generate every body's graph once and fix the frame range (``frames`` or the scene's)."""
-    from ..generator import generate_graph
+    """Prepare the scene once (:func:`opd_core.bake.prepare`: graphs, weights, model) and fix
+    the frame range (``frames`` or the scene's)."""
+    from ..bake import prepare
     from ..scene import Scene
 
     if not isinstance(scene, Scene):
@@ -76,13 +77,6 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
             f"report: {scene.frame_count} frame is not enough to measure an error; ask for at "
             f"least 2 frames (--frames)"
         )
-    bodies = []
-    for body in scene.bodies:
-        graph = body.graph
-        if graph is None:
-            graph = generate_graph(body.world_vertices(), body.faces, body.generator)
-        bodies.append(dataclasses.replace(body, graph=graph))
-    scene = dataclasses.replace(scene, bodies=tuple(bodies))
     diagonals = []
     for body in scene.bodies:
         extent = body.vertices.max(axis=0) - body.vertices.min(axis=0)
@@ -90,11 +84,9 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
         if not diag > 0:
             raise InputError(f"report: body {body.name!r} has a zero-size mesh; give it some extent")
         diagonals.append(diag)
+    prepared = prepare(scene)
+    scene = prepared.scene
     radii = np.concatenate([b.graph.radii for b in scene.bodies])
-    from ..solver import Model
-
-    model = Model.build([b.graph for b in scene.bodies], [b.material for b in scene.bodies], scene.solver,
-                        ground=scene.ground)
     name = Path(scene.source).stem if scene.source else "scene"
     return PreparedScene(
         scene=scene,
@@ -105,7 +97,7 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
         vertex_count=int(sum(b.vertices.shape[0] for b in scene.bodies)),
         diagonals=diagonals,
         mean_radius=float(np.cbrt(np.prod(radii, axis=1)).mean()),
-        max_spring_omega=model.max_spring_omega(),
+        max_spring_omega=prepared.model.max_spring_omega(),
     )
 
 
