@@ -1,4 +1,4 @@
-"""Command line: ``python -m opd_core {generate,bench-step,bake,report,gallery} ...``.
+"""Command line: ``python -m opd_core {generate,bench-step,bake,report} ...``.
 
 A user error (:class:`~opd_core.errors.OPDError`) prints one line ``error: ...`` on stderr and
 exits with status 2; the stability guard (:class:`~opd_core.errors.StabilityError`) exits with 3.
@@ -21,7 +21,6 @@ COMMANDS = {
     "bench-step": "bench_step",
     "bake": "bake",
     "report": "report",
-    "gallery": "gallery",
 }
 
 

@@ -42,6 +42,15 @@ def test_extension_zip_layout_and_manifest(zips):
     assert not any(n.startswith("wheels/") and n not in [w[2:] for w in wheels] for n in names)
 
 
+def test_zips_ship_the_product_only(zips):
+    """The developer tools (tools/: the gallery) and the seed's examples stay out of both zips."""
+    for kind in ("extension", "legacy"):
+        with zipfile.ZipFile(zips[kind]) as zf:
+            names = zf.namelist()
+        extra = [n for n in names if re.search(r"(^|/)(tools|examples|gallery)(/|\.py$)", n)]
+        assert not extra, (kind, extra)
+
+
 def harness_platform() -> str:
     sys.path.insert(0, str(ROOT))
     import build

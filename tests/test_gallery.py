@@ -1,6 +1,6 @@
 """The seed's experiments (examples/seed/, issue 7): the physically right version of each.
 
-One module-scoped fixture per scene bakes its variants once (``opd_core.gallery.run_scene``); the
+One module-scoped fixture per scene bakes its variants once (``tools.gallery.run_scene``); the
 tests only measure. Where the seed showed a defect, the test checks that OPD does not have it.
 """
 
@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from opd_core import gallery
+from tools import gallery
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _runs(name, tmp_path_factory):
@@ -349,17 +352,19 @@ def test_generator_no_entanglement_after_drop(generator_runs):
 
 # --------------------------------------------------------------------------- command
 def test_gallery_command_renders_a_picture(tmp_path):
-    """``python -m opd_core gallery -o OUT --only skinning`` writes the picture and gallery.json."""
+    """``python -m tools.gallery -o OUT --only skinning`` (from the repository root) writes the
+    picture and gallery.json; an unknown scene is a usage error naming it."""
     out = tmp_path / "g"
-    proc = subprocess.run([sys.executable, "-m", "opd_core", "gallery", "-o", str(out), "--only", "skinning"],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "tools.gallery", "-o", str(out), "--only", "skinning"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     png = out / "skinning.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "gallery.json").is_file()
-    bad = subprocess.run([sys.executable, "-m", "opd_core", "gallery", "-o", str(out), "--only", "nope"],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run([sys.executable, "-m", "tools.gallery", "-o", str(out), "--only", "nope"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode == 2 and "nope" in bad.stderr
+
 
 
 def test_free_spin_is_kept(damping_runs):
