@@ -8,15 +8,12 @@
   leaves out ``reassoc`` so the order of floating-point sums is the one written in the source:
   results stay bit-identical between the serial and parallel kernels and across thread counts.
   And it leaves out ``contract`` and ``arcp``, whose results depend on what LLVM sees around an
-  operation: with ``contract`` a multiply and an add were fused into one rounding or not
+  operation: with ``contract`` a multiply and an add are fused into one rounding or not
   depending on the inlining, which differs between kernels compiled in this process and kernels
   loaded from the cache, so a user's first bake (and a bake resumed from a checkpoint in a new
-  process) differed from a rerun by ~1e-16 m after a few frames (``arcp``'s reciprocals depend on
-  the visible uses of a divisor the same way). Cost, ``bench/bench_step.py --sizes 1000 10000
-  --soft``, medians of 3 alternated runs on 2 shared cores, step time against the old flags:
-  10k particles rigid −2 %, soft at stiffness 0.999 +2 %, 0.5 +9 %, 0.5 with self contacts
-  +7 %; 1k within ±3 % except rigid (0.33 → 0.56 ms, but the fastest runs equal, 0.32 / 0.33
-  ms). Runs of the same code differ by up to 50 % here.
+  process) would differ from a rerun by ~1e-16 m after a few frames (``arcp``'s reciprocals
+  depend on the visible uses of a divisor the same way). What that costs in step time is
+  measured in CHANGELOG.md (third session).
 - ``parallel=True`` only on drivers that own a ``prange``; leaf kernels are serial and
   ``nogil``.
 
@@ -26,10 +23,10 @@ modules: pass tunables as arguments, never read them from globals inside kernels
 Threading layer: OpenMP with passive waits first, unless the user chose a layer. Measured here
 (numba 0.68.1, Debian's libtbb.so.12, 2 shared cores): with TBB every ``parallel=True`` launch
 leaks ~7 kB and gets slower the more launches came before (0.8 ms → 3 ms per launch after 40k;
-numba issue #10225), so a long bake's memory grew ~100 kB per frame; libgomp's default active
-wait spins and collapses when the cores are shared (0.9–5 frames/s against 26 with workqueue);
-with ``OMP_WAIT_POLICY=PASSIVE`` a launch costs 6 µs (workqueue 34 µs) without leaks. Results are
-bit-identical on every layer. This must run before the first parallel launch of the process,
+numba issue #10225), so a long bake's memory would grow ~100 kB per frame; libgomp's default
+active wait spins and collapses when the cores are shared (0.9–5 frames/s against 26 with
+workqueue); with ``OMP_WAIT_POLICY=PASSIVE`` a launch costs 6 µs (workqueue 34 µs) without leaks.
+Results are bit-identical on every layer. This must run before the first parallel launch of the process,
 which is why it lives here, imported before any kernel is defined.
 """
 

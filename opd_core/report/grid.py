@@ -67,8 +67,7 @@ def reference_settings(
     The reference takes ``REFERENCE_FACTOR`` × the finest tested substeps, or more — the next
     power of two with ω₀·h ≤ ``REFERENCE_OMEGA_H`` for the scene's stiffest soft material (up to
     ``MAX_REFERENCE_SUBSTEPS``): measured on the bunny at stiffness 0.5 (ω₀ = 419 rad/s), runs
-    converge at first order only once ω₀·h < 0.3, so a reference at 64 substeps of 24 fps was
-    itself 27 % off.
+    converge at first order only once ω₀·h < 0.3, so a coarser reference is itself far off.
     """
     finest_s = max(st.substeps for st in tested)
     finest_i = max(st.iterations for st in tested)
