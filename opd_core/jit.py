@@ -58,3 +58,49 @@ parallel_kernel = numba.njit(cache=True, nogil=True, parallel=True, fastmath=set
 checked_kernel = numba.njit(cache=True, nogil=True)
 
 prange = numba.prange
+
+
+class Launcher:
+    """Calls kernels from fixed call sites straight into their compiled code.
+
+    numba's dispatcher types every argument on every call; for a named tuple
+    (:mod:`opd_core.solver.records`) that costs about 1.5 µs, so a 1k-particle substep with a
+    few dozen launches spent a fifth of its time there. A stage owns one launcher and calls
+    ``self.launch(kernel, *args)``: the first call of each kernel goes through the dispatcher
+    (which compiles it or loads it from the cache) and binds the compiled entry point for the
+    argument types it got; later calls go to that entry point directly (~0.7 µs).
+
+    The entry point does not check its arguments, so every later call must pass the same types
+    as the first (the stages pass their own persistent arrays and records). With
+    ``OPD_CHECK_KERNEL_TYPES=1`` in the environment (the test suite sets it) every call checks
+    that and raises ``TypeError`` otherwise. Without numba's JIT (``NUMBA_DISABLE_JIT=1``) the
+    kernel is called as the Python function it is.
+    """
+
+    check_types = os.environ.get("OPD_CHECK_KERNEL_TYPES", "") not in ("", "0")
+
+    def __init__(self) -> None:
+        self._entries: dict = {}
+
+    def __call__(self, kernel, *args):
+        entry = self._entries.get(kernel)
+        if entry is not None:
+            if self.check_types:
+                self._check(kernel, args)
+            return entry(*args)
+        result = kernel(*args)
+        overloads = getattr(kernel, "overloads", None)
+        if overloads is not None:
+            signature = tuple(kernel.typeof_pyval(a) for a in args)
+            compiled = overloads.get(signature)
+            if compiled is not None:
+                self._entries[kernel] = compiled.entry_point
+                self._entries[(kernel, "signature")] = signature
+        return result
+
+    def _check(self, kernel, args) -> None:
+        signature = tuple(kernel.typeof_pyval(a) for a in args)
+        bound = self._entries[(kernel, "signature")]
+        if signature != bound:
+            raise TypeError(f"{kernel.__name__}: called with {signature}, bound to {bound}; "
+                            f"a call site must keep its argument types")

@@ -5,7 +5,7 @@ times after the first, i.e. steady state), ``pci_per_second`` (particle-cluster-
 particles × substeps × iterations per second), ``compile_seconds`` (JIT or cache load of the
 stages used), ``rms_neighbor_change`` (RMS of (d − d₀)/d₀ over the graph's edges at the end),
 ``min_support_z`` (lowest point of any ellipsoid at the end; ≈ 0 when resting on the ground),
-``finite``, plus the settings and stages. Exit status 3 if the stability guard fired (the JSON
+``finite``, plus the settings and the stage list it ran (``stages``). Exit status 3 if the stability guard fired (the JSON
 is still printed, with ``finite`` false).
 """
 
@@ -22,6 +22,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--iterations", type=int, default=1, help="iterations per substep (default 1)")
     parser.add_argument("--stiffness", type=float, default=1.0, help="material stiffness in [0, 1] (default 1)")
     parser.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
+    parser.add_argument("--self-collision", choices=("on", "off"), default="off",
+                        help="contacts within the body (default off, like the peer implementations)")
 
 
 def neighbor_change(x, edges, rest_length) -> float:
@@ -42,7 +44,7 @@ def support_z(x, q, radii):
 
 
 def run_bench(graph, steps=300, dt=0.00333, substeps=1, iterations=1, stiffness=1.0, threads=None,
-              self_collision=True):
+              self_collision=False):
     """The measurement behind the command; returns the JSON-able dict."""
     import time
 
@@ -94,6 +96,7 @@ def run_bench(graph, steps=300, dt=0.00333, substeps=1, iterations=1, stiffness=
         "substeps": substeps,
         "iterations": iterations,
         "stiffness": stiffness,
+        "self_collision": self_collision,
         "threads": numba.get_num_threads(),
         "seconds_per_step": per_step,
         "pci_per_second": n * substeps * iterations / per_step if times else 0.0,
@@ -112,6 +115,6 @@ def run(args) -> int:
 
     graph = ParticleGraph.load(args.graph)
     out = run_bench(graph, args.steps, args.dt, args.substeps, args.iterations, args.stiffness,
-                    args.threads)
+                    args.threads, self_collision=args.self_collision == "on")
     print(json.dumps(out))
     return 0 if out["finite"] else 3

@@ -187,10 +187,9 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, shape0, shape1, in
 
     The normal speed dv this adds is an impulse of the contact like the position solve's push,
     so Coulomb friction goes with it: the tangential velocity stops if below ms·dv, else drops
-    by mk·dv. Without it the friction of an impact depended on where in its substep the contact
-    began: the push-out (and its friction) covers only the motion past the plane, and the rest
-    of the approach speed was removed here, frictionless (a soft box landing while sliding kept
-    1.19…1.26 m/s of its 2 m/s at 64…512 substeps per frame, in no order)."""
+    by mk·dv. Without it the friction of an impact would depend on where in its substep the
+    contact began: the push-out (and its friction) covers only the motion past the plane, and the rest
+    of the approach speed would be removed here, frictionless."""
     vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
     if not vpre < 0.0:
         return False

@@ -48,8 +48,8 @@ def predict(x, v, q, omega, inv_m, gx, gy, gz, h, max_rotation, p, qp, body_s, s
             # the centripetal term of the exact rotation of the body about its mass centre c at
             # its angular velocity ω_b: v is the chord velocity of the last substep, so
             # x + h v + 2(cos θ − 1) r⊥ (θ = |ω_b| h) is exactly c + h v_c + R(θ) r for a rigid
-            # spin. A linear prediction loses (ωh)²·3/8 of a free spin per substep (11 % in
-            # 0.63 s at the default substeps). Summed over the body it moves no momentum.
+            # spin. A linear prediction loses (ωh)²·3/8 of a free spin per substep. Summed
+            # over the body it moves no momentum.
             sx, sy, sz = spin[b, 0], spin[b, 1], spin[b, 2]
             wl = math.sqrt(sx * sx + sy * sy + sz * sz)
             if wl * h > max_rotation:

@@ -647,9 +647,8 @@ class PairSearch(Stage):
         return model.uses_pairs
 
     def __init__(self, model, settings, work) -> None:
-        n = model.particle_count
-        nb = model.body_count
-        self.model = model
+        super().__init__(model, settings, work)
+        n, nb = model.particle_count, model.body_count
         cap = settings.contact_capacity
         self.table = PairTable(np.zeros((n, cap), dtype=np.int64), np.zeros((n, cap, 3)),
                                np.zeros((n, cap)), np.zeros((n, cap)), np.zeros(n, dtype=np.int64))
@@ -685,7 +684,7 @@ class PairSearch(Stage):
 
     def prepare(self, work) -> None:
         if self.uses_faces:
-            face_normals(work.q, self.model.face_normal_s, self.face_n)
+            self.launch(face_normals, work.q, self.model.face_normal_s, self.face_n)
         work.dropped_contacts += self.search(work.x, work.v, work.shape, work.h)
 
     def search(self, x, v, shape, h) -> int:
@@ -694,13 +693,13 @@ class PairSearch(Stage):
         model = self.model
         dev = 0.0
         if model.uses_inter_body:
-            dev = math.sqrt(max_velocity_deviation(v, model.m_s))
+            dev = math.sqrt(self.launch(max_velocity_deviation, v, model.m_s))
         bound = float(model.bound_s.max())
         reach = 2.0 * bound + 2.0 * dev * h + self.margin
         active = self.active
         if model.body_count <= MAX_BOXED_BODIES:
-            body_boxes(x, model.body_ptr_s, reach, self.body_boxes)
-            n_active = mark_active(x, model.body_s, model.self_collision_s, self.body_boxes, active)
+            self.launch(body_boxes, x, model.body_ptr_s, reach, self.body_boxes)
+            n_active = self.launch(mark_active, x, model.body_s, model.self_collision_s, self.body_boxes, active)
         else:
             active[:] = True
             n_active = model.particle_count
@@ -714,9 +713,9 @@ class PairSearch(Stage):
             cell = max(cell, 2.0 * bound + self.margin + self.skin)
         scan = model.uses_inter_body or not lists
         if scan or rebuild:
-            build_grid(x, 1.0 / cell, self.grid)
+            self.launch(build_grid, x, 1.0 / cell, self.grid)
         if rebuild:
-            self_pair_lists(x, self.particles, self.graph, self.grid, self.margin, self.skin,
+            self.launch(self_pair_lists, x, self.particles, self.graph, self.grid, self.margin, self.skin,
                             SELF_EXCLUSION, self.lists, self.list_overflow)
             if self.list_overflow.any():  # too crowded for the lists: scan the grid
                 lists, scan = False, True
@@ -726,13 +725,13 @@ class PairSearch(Stage):
                 self.list_x[:] = x
                 self.lists_valid = True
                 self.list_age = 0
-        find_contacts(x, v, shape, self.face_n, self.uses_faces, self.particles, active,
+        self.launch(find_contacts, x, v, shape, self.face_n, self.uses_faces, self.particles, active,
                       self.graph, self.grid, self.lists, lists, scan, h, self.margin,
                       NORMAL_ITERATIONS, SELF_EXCLUSION, self.table, self.overflow)
         lost = int(self.overflow.sum())
         if lost:  # a full table dropped pairs: keep only the ones both sides list
-            mirrored_candidates(self.table, self.keep)
-            drop_unmirrored(self.table, self.keep, self.overflow)
+            self.launch(mirrored_candidates, self.table, self.keep)
+            self.launch(drop_unmirrored, self.table, self.keep, self.overflow)
             lost = int(self.overflow.sum())
         return lost
 
@@ -761,7 +760,7 @@ class PairSearch(Stage):
         this stays below half the skin no pair can have come closer by more than the skin."""
         model = self.model
         sums = self.motion
-        motion_sums(x, self.list_x, model.body_ptr_s, sums)
+        self.launch(motion_sums, x, self.list_x, model.body_ptr_s, sums)
         count = np.diff(model.body_ptr_s)[:, None].astype(np.float64)
         c0, c = sums[:, 0:3] / count, sums[:, 3:6] / count
         cov = sums[:, 6:15].reshape(-1, 3, 3) - count[:, :, None] * c0[:, :, None] * c[:, None, :]
@@ -769,7 +768,7 @@ class PairSearch(Stage):
         flip = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", u, vt)))
         u[:, :, 2] *= flip[:, None]
         rot = np.ascontiguousarray(np.einsum("bij,bjk->bki", u, vt))
-        rigid_deviation(x, self.list_x, model.body_s, c, c0, rot, model.self_collision_s,
+        self.launch(rigid_deviation, x, self.list_x, model.body_s, c, c0, rot, model.self_collision_s,
                         self.deviation)
         worst = math.sqrt(float(self.deviation.max()))
         return worst if math.isfinite(worst) else math.inf

@@ -2,7 +2,7 @@
 
 A rigid body (stiffness 1, no pins) is corrected as a body, not through its particles. Every
 particle i whose ellipsoid reaches past a contact constraint n·c_i ≥ level (the ground, its
-collider plane, or a pair contact with a particle of another body, see :func:`_row`) is a
+collider plane, or a pair contact with a particle of another body, see :func:`contact_row`) is a
 contact at the ellipsoid's support point s_i = c_i − M_i n / √(nᵀM_i n) (M_i = R D² Rᵀ, see
 :mod:`.contacts`), with lever arm r = s_i − T about the body's mass centre T. Results do not
 depend on the thread count:
@@ -16,19 +16,19 @@ depend on the thread count:
   over the substep is undone when the impulse it needs is below μ_s × the contact's λ. A soft
   partner is moved by the opposite impulse (:func:`soft_partner_pushes`), with Coulomb's
   dynamic friction at position level;
-- velocity pass after the update (§3.6, :func:`rigid_body_velocities`, serial Gauss–Seidel
+- velocity pass after the update (§3.6, :mod:`.rigid_velocities`, serial Gauss–Seidel
   over all bodies): sequential impulses from the velocity before the solve (a push-out gives no
   speed): restitution e·ṽ_n for impacts (0 below 2|g|h, so resting contacts stay quiet), and
   Coulomb friction on the whole-substep normal impulse; a contact between two rigid bodies
   gives both equal and opposite impulses. Soft partners act through their push;
 - shock propagation through stacks (Guendelman et al. 2003, :func:`rigid_levels`,
-  :func:`rigid_shock_positions` and the end of :func:`rigid_body_velocities`): level by level
+  :func:`rigid_shock_positions` and the end of the velocity pass): level by level
   from the ground up, each body against the ones below it held fixed, so the ground carries
   a heavy body resting on a light one.
 
 Why not the particles: a least-squares fit of the body to pushed-out particles pins each contact
-point (it acts like infinite friction even on a frictionless ground, and a tilted box slid
-sideways by a different amount at every substep count). Here a frictionless contact only pushes
+point (it acts like infinite friction even on a frictionless ground, and a tilted box would
+slide sideways by a different amount at every substep count). Here a frictionless contact only pushes
 along n, so the mass centre of a body on a frictionless ground moves only along n, and with
 friction the Coulomb limits decide; as substeps grow the motion converges.
 """
@@ -38,11 +38,11 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_pose, set_rigid_velocity, support
+from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_pose, support
 
 
 @kernel
-def _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22, x, y, z):
+def inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22, x, y, z):
     """I_world⁻¹ (x, y, z) = R I_rest⁻¹ Rᵀ (x, y, z) for body b."""
     lx = r00 * x + r10 * y + r20 * z
     ly = r01 * x + r11 * y + r21 * z
@@ -55,7 +55,7 @@ def _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22, x,
 
 
 @kernel
-def _contact_point(shape, i, cx, cy, cz, nx, ny, nz):
+def contact_point(shape, i, cx, cy, cz, nx, ny, nz):
     """Support point of ellipsoid i (centre c) in direction −n, and its support distance."""
     m00, m01, m02 = shape[i, 0], shape[i, 1], shape[i, 2]
     m11, m12, m22 = shape[i, 3], shape[i, 4], shape[i, 5]
@@ -70,18 +70,18 @@ def _contact_point(shape, i, cx, cy, cz, nx, ny, nz):
 
 
 @kernel
-def _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz):
+def generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz):
     """w = 1/m + (r × u)ᵀ I⁻¹ (r × u) for a unit direction u at lever arm r."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
     kx = ry * uz - rz * uy
     ky = rz * ux - rx * uz
     kz = rx * uy - ry * ux
-    ax, ay, az = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22, kx, ky, kz)
+    ax, ay, az = inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22, kx, ky, kz)
     return inv_mass + kx * ax + ky * ay + kz * az
 
 
 @kernel
-def _particle_centre(poses, rest_rel, b, i):
+def particle_centre(poses, rest_rel, b, i):
     """Centre of rigid particle i of body b at the body's pose, and the body's rotation."""
     body_centre = poses.centre
     body_quat = poses.quat
@@ -99,7 +99,7 @@ def _body_increment(inv_mass, inv_i, b, rot, px, py, pz, lx, ly, lz, scale):
     """Displacement scale·P/m and rotation vector I⁻¹ (scale·L) of body b for a summed impulse
     P with moment L."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    tx, ty, tz = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+    tx, ty, tz = inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
                                     scale * lx, scale * ly, scale * lz)
     return scale * px * inv_mass, scale * py * inv_mass, scale * pz * inv_mass, tx, ty, tz
 
@@ -129,7 +129,7 @@ PAIR_ROW = 2
 
 
 @kernel
-def _row(i, k, ground, planes, pairs, props, p, shape):
+def contact_row(i, k, ground, planes, pairs, props, p, shape):
     """Contact row k of particle i: (found, n, level, w_other, j, μ_s, μ_k, e).
 
     The constraint is n·c_i ≥ level on the particle's centre c_i: for a plane {n·y = height}
@@ -180,12 +180,12 @@ def _partner_inverse_mass(j, bo, q0, p, bodies, sx, sy, sz, nx, ny, nz):
     rx = sx - (p[j, 0] - (r00 * bx + r01 * by + r02 * bz))
     ry = sy - (p[j, 1] - (r10 * bx + r11 * by + r12 * bz))
     rz = sz - (p[j, 2] - (r20 * bx + r21 * by + r22 * bz))
-    return _generalized_inverse_mass(1.0 / bodies.mass[bo], bodies.inv_inertia, bo, rot, rx, ry, rz,
+    return generalized_inverse_mass(1.0 / bodies.mass[bo], bodies.inv_inertia, bo, rot, rx, ry, rz,
                                      nx, ny, nz)
 
 
 @kernel
-def _row_count(i, pairs):
+def table_rows(i, pairs):
     """Rows of particle i's contact table: the two planes and its pair candidates."""
     if pairs.count.shape[0] == 0:
         return PAIR_ROW
@@ -230,7 +230,7 @@ def rigid_contact_candidates(x, v, shape, bodies, ground, planes, pairs, h, marg
             if close:
                 near[lo + count] = i
                 count += 1
-                for k in range(_row_count(i, pairs)):
+                for k in range(table_rows(i, pairs)):
                     lam[i, k] = 0.0
         near_count[b] = count
 
@@ -246,9 +246,9 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
     The body's mass is split over its n contacts (Tonge et al. 2012): each takes
     Δλ = C / (n·w + w_j) and the body moves by their sum, which for a plane is the mean of the
     single-contact corrections, and lets a light partner take its whole share in one pass (the
-    mean gave each of n soft partners only 1/n of it). The driver calls it a few times per iteration and moves the rigid
-    particles to their new poses in between, so every body sees the others where they went
-    (``p`` of the others is only read here).
+    mean would give each of n soft partners only 1/n of it). The driver calls it a few times per
+    iteration and moves the rigid particles to their new poses in between, so every body sees
+    the others where they went (``p`` of the others is only read here).
 
     A pair contact with particle j is two-body XPBD (w_j the other side's inverse mass).
     Another rigid body moves by its own share in its own pass. A soft
@@ -257,7 +257,7 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
     partner counts as displaced by −w_j × that (so the passes converge to the two-body
     solution), and :func:`soft_partner_pushes` moves it there afterwards: equal and opposite,
     so momentum is conserved (the soft side solving its share by itself, against the body's
-    pose, gave a box dropped on a soft one 30 % more momentum). Against a soft partner an
+    pose, would not conserve it). Against a soft partner an
     overlap that was already there at the substep's start is pushed out by the fraction
     ``relax`` (as between particles, :func:`.contacts.pair_contacts`): the partner's velocity
     comes from its positions.
@@ -289,7 +289,7 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
         if first:
             for a in range(lo, lo + near_count[b]):
                 i = near[a]
-                for k in range(_row_count(i, pairs)):
+                for k in range(table_rows(i, pairs)):
                     for c in range(3):
                         row_impulse[i, k, c] = 0.0
         rot = quat_to_mat(body_quat[b, 0], body_quat[b, 1], body_quat[b, 2], body_quat[b, 3])
@@ -297,12 +297,13 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
         count = 0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, pairs)):
+            for k in range(table_rows(i, pairs)):
                 scratch[i, k] = 0.0
-                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = contact_row(
+                    i, k, ground, planes, pairs, props, p, shape)
                 if not found or (j >= 0 and body_s[j] == b):
                     continue
-                cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
+                cx, cy, cz, _rot = particle_centre(poses, bodies.rest_rel, b, i)
                 pen = level - (nx * cx + ny * cy + nz * cz)
                 if j >= 0 and soft[j]:
                     # the partner where this pass's impulses put it, and an old overlap only
@@ -325,20 +326,21 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
         spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, pairs)):
+            for k in range(table_rows(i, pairs)):
                 pen = scratch[i, k]
                 if not pen > 0.0:
                     continue
-                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
-                cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
-                sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+                found, nx, ny, nz, level, w_o, j, _ms, _mk, _e = contact_row(
+                    i, k, ground, planes, pairs, props, p, shape)
+                cx, cy, cz, _rot = particle_centre(poses, bodies.rest_rel, b, i)
+                sx, sy, sz, _sup = contact_point(shape, i, cx, cy, cz, nx, ny, nz)
                 rx = sx - body_centre[b, 0]
                 ry = sy - body_centre[b, 1]
                 rz = sz - body_centre[b, 2]
                 if j >= 0 and not soft[j] and body_unpinned_rigid[body_s[j]]:
                     w_o = _partner_inverse_mass(j, body_s[j], start.quat, p, bodies, sx, sy, sz,
                                                 nx, ny, nz)
-                dl = pen / (count * _generalized_inverse_mass(inv_mass, bodies.inv_inertia, b, rot,
+                dl = pen / (count * generalized_inverse_mass(inv_mass, bodies.inv_inertia, b, rot,
                                                               rx, ry, rz, nx, ny, nz) + w_o)
                 scratch[i, k] = dl
                 lam[i, k] += dl
@@ -351,7 +353,8 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
                     spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
                                                                 rx, ry, rz, dl * nx, dl * ny,
                                                                 dl * nz)
-        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz,
+                     1.0)
         _apply_body_correction(poses, inv_mass, bodies.inv_inertia, b, rot, px, py, pz, mx, my, mz,
                                1.0)
         # static friction of resting contacts (impacts: see rigid_body_velocities): the rows
@@ -361,7 +364,7 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
         split = 0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, pairs)):
+            for k in range(table_rows(i, pairs)):
                 scratch[i, k] = 0.0
                 if not (lam[i, k] > 0.0 and _has_friction(i, k, b, ground, planes, pairs, props)):
                     continue
@@ -377,7 +380,7 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
         spx, spy, spz, smx, smy, smz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for a in range(lo, lo + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, pairs)):
+            for k in range(table_rows(i, pairs)):
                 if scratch[i, k] == 0.0:
                     continue
                 held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz = _friction_row(
@@ -397,7 +400,8 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
                     row_impulse[i, k, 2] += fz
                     spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
                                                                 rx, ry, rz, fx, fy, fz)
-        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz, 1.0)
+        _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz,
+                     1.0)
         _apply_body_correction(poses, inv_mass, bodies.inv_inertia, b, rot, px, py, pz, mx, my, mz,
                                1.0)
 
@@ -410,7 +414,8 @@ def _friction_row(i, k, count, b, rot, inv_mass, bodies, props, ground, planes, 
     A row holds if it slipped (t > 0, not an impact) and, against a rigid side or a plane,
     its undone slip is within μ_s × the normal λ it would have with the body's mass split
     over the ``count`` normal corrections; against a soft partner it always acts."""
-    found, nx, ny, nz, level, w_o, j, ms, mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
+    found, nx, ny, nz, level, w_o, j, ms, mk, _e = contact_row(i, k, ground, planes, pairs, props, p,
+                                                                shape)
     soft_row = j >= 0 and props.soft[j]
     ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
         i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies, start, poses, shape, p, x, v,
@@ -455,7 +460,7 @@ def soft_partner_pushes(p, pairs, props, row_impulse):
             i = cand_j[j, c]
             if not unpinned_rigid[i]:
                 continue
-            k = _mirror_row(pairs, i, j)
+            k = mirror_row(pairs, i, j)
             if k < 0:
                 continue
             p[j, 0] -= w * row_impulse[i, k, 0]
@@ -494,12 +499,12 @@ def _friction_slip(i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies,
     inv_i = bodies.inv_inertia
     t0 = start.centre
     q0 = start.quat
-    cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
-    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+    cx, cy, cz, _rot = particle_centre(poses, bodies.rest_rel, b, i)
+    sx, sy, sz, _sup = contact_point(shape, i, cx, cy, cz, nx, ny, nz)
     rx = sx - poses.centre[b, 0]
     ry = sy - poses.centre[b, 1]
     rz = sz - poses.centre[b, 2]
-    ux, uy, uz = _approach_velocity(start, b, rx, ry, rz)
+    ux, uy, uz = approach_velocity(start, b, rx, ry, rz)
     if j >= 0:
         ux -= v[j, 0]
         uy -= v[j, 1]
@@ -528,11 +533,11 @@ def _friction_slip(i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies,
     if not t > 0.0:
         return 0.0, 0.0, 0.0, 0.0, 1.0, rx, ry, rz
     ux, uy, uz = tx / t, ty / t, tz / t
-    return ux, uy, uz, t, _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz), rx, ry, rz
+    return ux, uy, uz, t, generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz), rx, ry, rz
 
 
 @kernel
-def _approach_velocity(start, b, rx, ry, rz):
+def approach_velocity(start, b, rx, ry, rz):
     """Velocity of the body's motion before the solve at lever arm r."""
     pre_v = start.velocity
     pre_w = start.spin
@@ -542,303 +547,12 @@ def _approach_velocity(start, b, rx, ry, rz):
 
 
 @kernel
-def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, bodies, start,
-                      poses, shape, v_pre, v, vrows, rest_speed):
-    """One sequential-impulse update of contact (i, row) of body b on the body velocities
-    ``vel`` (B, 6) = (V, Ω), relative to the other side: at rest for a plane (j = −1); rigid
-    body ``bo`` ≥ 0, which takes the opposite impulse at the same point (so the pair exchanges
-    equal and opposite impulses and conserves momentum); or, for bo = −1, particle j moving at
-    v[j] with inverse mass ``w_o`` (a pinned body's particle).
-
-    ``acc[i, row]`` = (J_n, J_t) holds the impulses accumulated so far (from 0): the normal one
-    is clamped at 0 (a contact pushes, never pulls); the tangential one sticks while
-    |J_t| ≤ μ_s J_n, else is cut to μ_k J_n.
-    Repeated over the contacts, this converges to the simultaneous impact of all of them
-    instead of an order-dependent one. The target relative normal velocity is −e·ṽ_n for a
-    contact that approached at ṽ_n faster than ``rest_speed`` before the solve (both sides'
-    motion at the contact's start position), else 0: the impulse only stops an approach (a
-    push-out adds no speed). Asking a separating contact to keep its old separation speed
-    pumped a rigid box pressed between two soft ones up by 50 % per substep.
-
-    ``frozen`` = 1 holds body ``bo`` and 2 holds body b (the shock propagation of
-    :func:`rigid_body_velocities`): the other side alone takes the impulse."""
-    body_centre = poses.centre
-    body_quat = poses.quat
-    body_mass = bodies.mass
-    inv_i = bodies.inv_inertia
-    x0 = start.x
-    t0 = start.centre
-    vel = vrows.velocity
-    acc = vrows.impulses
-    cx, cy, cz, rot = _particle_centre(poses, bodies.rest_rel, b, i)
-    sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
-    rx = sx - body_centre[b, 0]
-    ry = sy - body_centre[b, 1]
-    rz = sz - body_centre[b, 2]
-    inv_mass = 1.0 / body_mass[b]
-    fb = 0.0 if frozen == 2 else 1.0  # which sides move
-    fo = 0.0 if frozen == 1 else 1.0
-    # the contact point at the substep's start (moved back with particle i)
-    qx, qy, qz = sx - cx + x0[i, 0], sy - cy + x0[i, 1], sz - cz + x0[i, 2]
-    ax, ay, az = _approach_velocity(start, b, qx - t0[b, 0], qy - t0[b, 1], qz - t0[b, 2])
-    ox, oy, oz = 0.0, 0.0, 0.0
-    orx, ory, orz = 0.0, 0.0, 0.0
-    inv_mass_o = 0.0
-    rot_o = rot
-    if bo >= 0:
-        bx, by, bz = _approach_velocity(start, bo, qx - t0[bo, 0], qy - t0[bo, 1], qz - t0[bo, 2])
-        ax -= bx
-        ay -= by
-        az -= bz
-        rot_o = quat_to_mat(body_quat[bo, 0], body_quat[bo, 1], body_quat[bo, 2], body_quat[bo, 3])
-        orx = sx - body_centre[bo, 0]
-        ory = sy - body_centre[bo, 1]
-        orz = sz - body_centre[bo, 2]
-        inv_mass_o = 1.0 / body_mass[bo]
-        ox, oy, oz = _body_point_velocity(vel, bo, orx, ory, orz)
-    elif j >= 0:
-        ax -= v_pre[j, 0]
-        ay -= v_pre[j, 1]
-        az -= v_pre[j, 2]
-        ox, oy, oz = v[j, 0], v[j, 1], v[j, 2]
-    un = ax * nx + ay * ny + az * nz
-    target = 0.0
-    if -un > rest_speed:
-        target = -e * un
-    vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
-    vn = (vx - ox) * nx + (vy - oy) * ny + (vz - oz) * nz
-    wn = fb * _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, nx, ny, nz) + w_o
-    if bo >= 0:
-        wn += fo * _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz, nx, ny, nz)
-    jn_old = acc[i, row, 0]
-    jn = max(jn_old + (target - vn) / wn, 0.0)
-    acc[i, row, 0] = jn
-    d = jn - jn_old
-    if d != 0.0:
-        if fb > 0.0:
-            _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, d * nx, d * ny, d * nz)
-        if bo >= 0 and fo > 0.0:
-            _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
-                                    -d * nx, -d * ny, -d * nz)
-    if not (mu_k > 0.0 or mu_s > 0.0):
-        return
-    vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
-    if bo >= 0:
-        ox, oy, oz = _body_point_velocity(vel, bo, orx, ory, orz)
-    vx -= ox
-    vy -= oy
-    vz -= oz
-    vn = vx * nx + vy * ny + vz * nz
-    tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
-    vt = math.sqrt(tx * tx + ty * ty + tz * tz)
-    jx, jy, jz = acc[i, row, 1], acc[i, row, 2], acc[i, row, 3]
-    if vt > 0.0:
-        ux, uy, uz = tx / vt, ty / vt, tz / vt
-        wt = fb * _generalized_inverse_mass(inv_mass, inv_i, b, rot, rx, ry, rz, ux, uy, uz) + w_o
-        if bo >= 0:
-            wt += fo * _generalized_inverse_mass(inv_mass_o, inv_i, bo, rot_o, orx, ory, orz,
-                                                 ux, uy, uz)
-        k = vt / wt
-        jx -= k * ux
-        jy -= k * uy
-        jz -= k * uz
-    jt = math.sqrt(jx * jx + jy * jy + jz * jz)
-    if jt > mu_s * jn:  # slips: Coulomb's dynamic limit
-        f = mu_k * jn / jt
-        jx *= f
-        jy *= f
-        jz *= f
-    dx, dy, dz = jx - acc[i, row, 1], jy - acc[i, row, 2], jz - acc[i, row, 3]
-    acc[i, row, 1] = jx
-    acc[i, row, 2] = jy
-    acc[i, row, 3] = jz
-    if dx != 0.0 or dy != 0.0 or dz != 0.0:
-        if fb > 0.0:
-            _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, dx, dy, dz)
-        if bo >= 0 and fo > 0.0:
-            _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
-                                    -dx, -dy, -dz)
-
-
-@kernel
-def _body_point_velocity(vel, b, rx, ry, rz):
-    """V + Ω × r of body velocity row vel[b] = (V, Ω)."""
-    return (vel[b, 0] + vel[b, 4] * rz - vel[b, 5] * ry,
-            vel[b, 1] + vel[b, 5] * rx - vel[b, 3] * rz,
-            vel[b, 2] + vel[b, 3] * ry - vel[b, 4] * rx)
-
-
-@kernel
-def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz):
-    """V += P/m, Ω += I⁻¹ (r × P) on the body velocity row vel[b] = (V, Ω)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    vel[b, 0] += px * inv_mass
-    vel[b, 1] += py * inv_mass
-    vel[b, 2] += pz * inv_mass
-    ax, ay, az = _inv_inertia_apply(inv_i, b, r00, r01, r02, r10, r11, r12, r20, r21, r22,
-                                    ry * pz - rz * py, rz * px - rx * pz, rx * py - ry * px)
-    vel[b, 3] += ax
-    vel[b, 4] += ay
-    vel[b, 5] += az
-
-
-@kernel
-def _mirror_row(pairs, j, i):
+def mirror_row(pairs, j, i):
     """Row of particle j's table that holds its pair contact with i, or −1."""
     for c in range(pairs.count[j]):
         if pairs.j[j, c] == i:
             return PAIR_ROW + c
     return -1
-
-
-@kernel
-def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x, v, v_pre, poses,
-                          rows, vrows, inv_h, rest_speed, sweeps, shock_sweeps):
-    """Velocity pass of the rigid-body contacts (module docstring), all bodies together.
-
-    The closed contacts (λ > 0 in the position passes) of every active rigid body are listed
-    in its own segment of ``active`` (R rows per particle fit; ``row_count`` per body). A pair
-    contact between two active rigid bodies is listed once, by the side with the lower particle
-    index, and exchanges equal and opposite impulses (each body solving its own side against
-    the other's velocity, in parallel, kept the relative velocity right but not the momentum: a
-    box dropped on another gained 30 % of its momentum sideways). Soft partners are not listed:
-    they act through their push. Bodies with a contact (``touched``) start from their velocity
-    before the solve plus their soft partners' push / h; then ``sweeps`` Gauss–Seidel passes
-    of sequential impulses over all listed contacts, body by body in index order, so the result
-    does not depend on the thread count. Then shock propagation (Guendelman et al. 2003), if
-    ``levels`` (B,) has bodies stacked on others (see :func:`rigid_levels`): level by level
-    from the ground up, ``shock_sweeps`` sweeps over the contacts of the bottom bodies with
-    the ground, colliders and pinned bodies, then over those between a body and the ones below
-    it, those held fixed, so a heavy box on a light one is stopped by the ground below
-    the light one, not by the light one's inertia (Gauss–Seidel needs about the mass ratio in
-    sweeps for that). ``acc`` (N, R, 4) holds the accumulated impulses, ``vel`` (B, 6) the
-    body velocities (V, Ω). Serial: a scene has few rigid bodies and each
-    body touches with few particles; :func:`set_body_velocities` then writes the particles."""
-    body_ptr = bodies.ptr
-    body_unpinned_rigid = bodies.unpinned_rigid
-    body_s = props.body
-    soft = props.soft
-    cand_j = pairs.j
-    lam = rows.lam
-    near = rows.near
-    near_count = rows.near_count
-    soft_push = rows.soft_push
-    active = vrows.active
-    row_count = vrows.count
-    acc = vrows.impulses
-    vel = vrows.velocity
-    touched = vrows.touched
-    levels = vrows.levels
-    pre_v = start.velocity
-    pre_w = start.spin
-    width = lam.shape[1]  # rows per particle
-    nb = body_ptr.shape[0] - 1
-    for b in range(nb):
-        touched[b] = False
-        row_count[b] = 0
-    for b in range(nb):
-        if not body_unpinned_rigid[b]:
-            continue
-        base = body_ptr[b] * width
-        count = 0
-        for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
-            i = near[a]
-            for k in range(_row_count(i, pairs)):
-                closed = lam[i, k] > 0.0
-                if k >= PAIR_ROW:
-                    j = cand_j[i, k - PAIR_ROW]
-                    if soft[j]:
-                        if closed:
-                            touched[b] = True
-                        continue  # a soft partner acts through its push (see above)
-                    bo = body_s[j]
-                    if bo == b:
-                        continue
-                    if body_unpinned_rigid[bo]:
-                        if not closed:
-                            m = _mirror_row(pairs, j, i)
-                            closed = m >= 0 and lam[j, m] > 0.0
-                        if closed:
-                            touched[bo] = True
-                        if j < i:
-                            closed = False  # j's side lists it
-                if not closed:
-                    continue
-                touched[b] = True
-                active[base + count] = i * width + k
-                count += 1
-                for c in range(4):
-                    acc[i, k, c] = 0.0
-        row_count[b] = count
-    for b in range(nb):
-        if touched[b]:
-            # from the velocity before the solve: the position solve's push-out moves the body
-            # but gives it no speed (split impulses), so an old overlap pushed out in one short
-            # substep cannot fire bodies apart ... except the push of soft partners: a soft
-            # particle pressed by a rigid body is one of many held by springs, and its push is
-            # how the body feels their support
-            for k in range(3):
-                vel[b, k] = pre_v[b, k] + soft_push[b, k] * inv_h
-                vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
-    for _sweep in range(sweeps):
-        for b in range(nb):
-            base = body_ptr[b] * width
-            for a in range(base, base + row_count[b]):
-                i = active[a] // width
-                k = active[a] - i * width
-                found, nx, ny, nz, _lev, w_o, j, ms, mk, e = _row(i, k, ground, planes, pairs, props, x, shape)
-                bo = -1
-                w_o = 0.0  # a rigid partner's share is applied to it; a pinned one does not move
-                if j >= 0 and body_unpinned_rigid[body_s[j]]:
-                    bo = body_s[j]
-                _velocity_contact(i, k, b, bo, j, nx, ny, nz, w_o, ms, mk, e, 0, bodies, start,
-                                  poses, shape, v_pre, v, vrows, rest_speed)
-    top = 0
-    for b in range(nb):
-        top = max(top, levels[b])
-    if top == 0:
-        return
-    for stage in range(top + 1):
-        for _sweep in range(shock_sweeps):
-            for b in range(nb):
-                if levels[b] < 0:
-                    continue
-                base = body_ptr[b] * width
-                for a in range(base, base + row_count[b]):
-                    i = active[a] // width
-                    k = active[a] - i * width
-                    bo = -1
-                    frozen = 0
-                    if k >= PAIR_ROW:
-                        j = cand_j[i, k - PAIR_ROW]
-                        if body_unpinned_rigid[body_s[j]]:
-                            bo = body_s[j]
-                    if bo < 0:  # a static partner: the ground, a collider, a pinned body
-                        if levels[b] != stage:
-                            continue
-                    elif levels[bo] < 0:
-                        continue
-                    elif levels[b] == stage and levels[bo] < stage:
-                        frozen = 1
-                    elif levels[bo] == stage and levels[b] < stage:
-                        frozen = 2
-                    else:
-                        continue
-                    found, nx, ny, nz, lev, w_o, j, ms, mk, e = _row(i, k, ground, planes, pairs, props, x, shape)
-                    _velocity_contact(i, k, b, bo, j, nx, ny, nz, 0.0, ms, mk, e, frozen, bodies,
-                                      start, poses, shape, v_pre, v, vrows, rest_speed)
-
-
-@parallel_kernel
-def set_body_velocities(x, v, omega, body_s, touched, body_centre, vel):
-    """v_i = V + Ω × (x_i − T), ω_i = Ω for the particles of the bodies the velocity pass
-    touched."""
-    for i in prange(x.shape[0]):
-        b = body_s[i]
-        if touched[b]:
-            set_rigid_velocity(v, omega, x, i, body_centre[b, 0], body_centre[b, 1],
-                               body_centre[b, 2], vel[b, 0], vel[b, 1], vel[b, 2], vel[b, 3],
-                               vel[b, 4], vel[b, 5])
 
 
 @kernel
@@ -864,7 +578,7 @@ def rigid_levels(bodies, props, pairs, rows, levels):
             continue
         for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
             i = near[a]
-            for k in range(_row_count(i, pairs)):
+            for k in range(table_rows(i, pairs)):
                 if not lam[i, k] > 0.0:
                     continue
                 if k < PAIR_ROW:
@@ -882,14 +596,14 @@ def rigid_levels(bodies, props, pairs, rows, levels):
                 continue
             for a in range(body_ptr[b], body_ptr[b] + near_count[b]):
                 i = near[a]
-                for k in range(PAIR_ROW, _row_count(i, pairs)):
+                for k in range(PAIR_ROW, table_rows(i, pairs)):
                     j = cand_j[i, k - PAIR_ROW]
                     bo = body_s[j]
                     if not body_unpinned_rigid[bo] or bo == b:
                         continue
                     closed = lam[i, k] > 0.0
                     if not closed:
-                        m = _mirror_row(pairs, j, i)
+                        m = mirror_row(pairs, j, i)
                         closed = m >= 0 and lam[j, m] > 0.0
                     if closed and (levels[bo] < 0 or levels[bo] > levels[b] + 1):
                         levels[bo] = levels[b] + 1
@@ -936,7 +650,7 @@ def rigid_shock_positions(bodies, props, ground, planes, pairs, shape, p, qp, po
                     px, py, pz, mx, my, mz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                     for a in range(lo, lo + near_count[b]):
                         i = near[a]
-                        for k in range(_row_count(i, pairs)):
+                        for k in range(table_rows(i, pairs)):
                             if k >= PAIR_ROW:
                                 j = cand_j[i, k - PAIR_ROW]
                                 bo = body_s[j]
@@ -946,10 +660,11 @@ def rigid_shock_positions(bodies, props, ground, planes, pairs, shape, p, qp, po
                                     continue
                                 if not body_unpinned_rigid[bo] and contact_w[j] != 0.0:
                                     continue
-                            found, nx, ny, nz, lev, _w, _j, _ms, _mk, _e = _row(i, k, ground, planes, pairs, props, p, shape)
+                            found, nx, ny, nz, lev, _w, _j, _ms, _mk, _e = contact_row(
+                                i, k, ground, planes, pairs, props, p, shape)
                             if not found:
                                 continue
-                            cx, cy, cz, _rot = _particle_centre(poses, bodies.rest_rel, b, i)
+                            cx, cy, cz, _rot = particle_centre(poses, bodies.rest_rel, b, i)
                             pen = lev - (nx * cx + ny * cy + nz * cz)
                             if not pen > 0.0:
                                 continue
@@ -957,11 +672,11 @@ def rigid_shock_positions(bodies, props, ground, planes, pairs, shape, p, qp, po
                                 count += 1
                                 continue
                             depth[i] = max(depth[i], pen)
-                            sx, sy, sz, _sup = _contact_point(shape, i, cx, cy, cz, nx, ny, nz)
+                            sx, sy, sz, _sup = contact_point(shape, i, cx, cy, cz, nx, ny, nz)
                             rx = sx - body_centre[b, 0]
                             ry = sy - body_centre[b, 1]
                             rz = sz - body_centre[b, 2]
-                            dl = pen / (count * _generalized_inverse_mass(
+                            dl = pen / (count * generalized_inverse_mass(
                                 inv_mass, inv_inertia, b, rot, rx, ry, rz, nx, ny, nz))
                             px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry,
                                                                   rz, dl * nx, dl * ny, dl * nz)

@@ -17,14 +17,13 @@ Material parameters mean the same thing at any ``substeps`` × ``iterations``:
   that spring system. s = 1 is rigid (α = 0, see :mod:`.shape_matching`).
 - The goal springs are damped: the non-rigid velocity (relative to the body's rigid motion,
   Müller et al. 2007 §3.5) decays at the rate 2 ζ₀ ω₀ with the damping ratio ζ₀ =
-  ``GOAL_DAMPING_RATIO`` = 0.5, so a wobble dies within about one period. Undamped, a
-  stiffness-0.5 body of 10 cm rang at ω₀ = 300 rad/s (48 Hz): far above what a frame rate shows,
-  it stored the impact energy of a landing and gave it back as an elastic rebound that only
-  very fine substeps (ω₀h < 0.3) resolved, so coarse and fine bakes of the same scene differed
-  by most of the body's size and the error-against-run-time report could not converge. Damped,
-  a soft body still deforms on impact, wobbles a little and returns to its shape, and the bunny
-  drop converges at first order: 16.7, 9.8, 3.3, 1.0, 0.4 % worst RMS at 8, 16, 32, 64, 128
-  substeps against 256 (ζ₀ = 1: 17, 11, 5.7, 2.4, 0.9; ζ₀ = 0.25: 35, 27, 12, 5.8, 1.9).
+  ``GOAL_DAMPING_RATIO`` = 0.5, so a wobble dies within about one period. Undamped, the
+  springs ring far above what a frame rate shows, store a landing's impact energy and give it
+  back as an elastic rebound that only very fine substeps (ω₀h < 0.3) resolve, so coarse and
+  fine bakes of one scene would differ by most of the body's size and the error-against-run-time
+  report could not converge. Damped, a soft body still deforms on impact, wobbles a little and
+  returns to its shape, and its motion converges at first order as the substeps shrink
+  (``docs/accuracy.md``).
 - ``damping`` d ∈ [0, 1) is the fraction of the non-rigid velocity removed per reference step T
   (the body's, as above) on top of that; a substep h removes
   1 − (1 − d)^(h / T) · exp(−2 ζ₀ ω₀ h).

@@ -17,11 +17,11 @@ symmetric) and moves toward their mean with an XPBD compliance (Macklin et al. 2
 Nothing is scattered, so there are no racing writes and any thread count gives the same bits.
 Each soft body is also one whole-body cluster, fitted like a rigid body (below, on p alone, with
 pinned particles as pivots): the particle's goal is the blend (1 − w)·(mean local goal) +
-w·(T + R r̄_i), w = ``simulator.BODY_GOAL_WEIGHT`` (see :func:`gather_goals`).
+w·(T + R r̄_i), w = ``stages.soft.BODY_GOAL_WEIGHT`` (see :func:`gather_goals`).
 
 Rigid bodies (stiffness 1) are *one* cluster: the whole body. Local clusters with zero compliance
 only converge to rigidity with a number of iterations that grows with the graph's diameter
-(11 % RMS neighbour change at 10k particles, 25 % at 100k with one iteration); the whole-body
+(the larger the graph, the softer one iteration leaves it); the whole-body
 fit is exact after every iteration at any resolution and costs one reduction per body. The
 reduction runs over fixed chunks of particles that are summed in order, so it is deterministic.
 Contacts act on a *pinned* rigid body through the same fit: a particle with a contact
@@ -159,8 +159,8 @@ def gather_goals(p, qp, q_rest, x_rest, centre, rot, quat, rest_centre, nbr_ptr,
 
     (b) is the whole-body cluster of soft bodies: local clusters alone restore a deformation that
     spans many particles at a rate that falls with the square of its size in particles (a Jacobi
-    smoother), so a 15 cm, 400-particle bunny sagged to half its height on the ground at any
-    stiffness. With (b) every non-rigid mode is restored, and the sag under gravity is about the
+    smoother), so a body of a few hundred particles sags on the ground at any stiffness. With
+    (b) every non-rigid mode is restored, and the sag under gravity is about the
     g/ω₀² of the stiffness. One constraint to the mean goal (not two in sequence) keeps the
     XPBD step exact for the two springs, so substeps converge as fast as before.
 
@@ -271,9 +271,9 @@ def rigid_bodies_solve(sums, body_chunk_ptr, body_rigid, body_ellipsoids, body_c
     terms sum to E = R₀ Σ_j (m_j/5) R(q̄_j) diag(a², b², c²) R(q̄_j)ᵀ = R₀ S̄, with S̄ =
     ``body_ellipsoids`` precomputed: no per-particle pass. The particles of a soft body turn
     on their own: ``world_ellipsoids`` = True takes ``body_ellipsoids`` as E itself,
-    Σ_j (m_j/5) R(q_j) D_j² R(q̄_j)ᵀ with their current rotations. (R₀ S̄ there pulled the fit
-    toward its warm start, the first particle's orientation: a soft body on the ground kept
-    rocking, and one and two iterations per substep gave motions 30 % of its size apart.)"""
+    Σ_j (m_j/5) R(q_j) D_j² R(q̄_j)ᵀ with their current rotations. (R₀ S̄ there would pull the
+    fit toward its warm start, the first particle's orientation: a soft body on the ground would
+    keep rocking, differently at one and at two iterations.)"""
     s = [0.0] * NSUM
     for b in range(body_chunk_ptr.shape[0] - 1):
         if not body_rigid[b]:

@@ -90,6 +90,7 @@ class Simulator:
             *(kind.workspace_arrays(model, s) for kind in kinds))
         self.work = Workspace(model, s, arrays)
         self.h = self.work.h
+        self.launch = self.work.launch
         self.prediction = Prediction(model, s, self.work)
         self.stages = tuple(kind(model, s, self.work) for kind in kinds)
         self._soft = next((st for st in self.stages if isinstance(st, SoftShapeMatching)), None)
@@ -131,7 +132,7 @@ class Simulator:
         work.load(state)
         for sub in range(s.substeps):
             self._substep(state.time + sub * self.h)
-            bad = I.first_unstable(work.x, work.v, work.q, s.max_speed)
+            bad = self.launch(I.first_unstable, work.x, work.v, work.q, s.max_speed)
             if bad >= 0:
                 self._raise_unstable(bad, frame, sub)
         work.store(state)
@@ -159,7 +160,8 @@ class Simulator:
                 f"frame {frame}: {work.dropped_contacts} particle contacts were dropped (more "
                 f"than contact_capacity = {s.contact_capacity} per particle); raise "
                 f"contact_capacity")
-        vmax2, kinetic, potential = I.frame_energies(work.x, work.v, self.model.m_s, *s.gravity)
+        vmax2, kinetic, potential = self.launch(I.frame_energies, work.x, work.v, self.model.m_s,
+                                                *s.gravity)
         stats.max_speed = math.sqrt(vmax2)
         stats.kinetic_energy = kinetic
         stats.potential_energy = potential

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import Launcher
 from ..quaternion import quat_conjugate_np
 from . import integrate as I
 from .contacts import self_relax_per_substep
@@ -40,6 +41,7 @@ class Workspace:
     def __init__(self, model, settings, arrays: set[str]) -> None:
         n, nb = model.particle_count, model.body_count
         self.model = model
+        self.launch = Launcher()
         self.h = 1.0 / (settings.fps * settings.substeps)
         self.inv_h = 1.0 / self.h
         g = float(np.linalg.norm(np.asarray(settings.gravity, dtype=np.float64)))
@@ -75,7 +77,7 @@ class Workspace:
     def load(self, state) -> None:
         """Copy ``state`` (input order) in; body poses from it (mass centres, orientations)."""
         model = self.model
-        I.gather_state(state.x, state.v, state.q, state.omega, model.perm,
+        self.launch(I.gather_state, state.x, state.v, state.q, state.omega, model.perm,
                        self.x, self.v, self.q, self.omega)
         self.dropped_contacts = 0
         if model.body_count:
@@ -89,27 +91,27 @@ class Workspace:
 
     def store(self, state) -> None:
         """Copy the arrays back into ``state`` (input order)."""
-        I.gather_state(self.x, self.v, self.q, self.omega, self.model.inv_perm,
+        self.launch(I.gather_state, self.x, self.v, self.q, self.omega, self.model.inv_perm,
                        state.x, state.v, state.q, state.omega)
 
     def body_orientations(self, q, out) -> None:
         """Each body's orientation from its first particle's orientation in ``q`` (B, 4)."""
-        body_orientations(q, self.model.body_ptr_s, self._q_rest_conj_first, out)
+        self.launch(body_orientations, q, self.model.body_ptr_s, self._q_rest_conj_first, out)
 
     def begin_substep(self, time: float) -> None:
         """The shapes of the substep's start (and of a substep ago)."""
         self.time = time
         radii = self.model.radii_s
         if self.uses_shapes:
-            I.shape_matrices(self.q, radii, self.shape)
+            self.launch(I.shape_matrices, self.q, radii, self.shape)
         if self.uses_turning:
-            I.previous_shape_matrices(self.q, self.omega, radii, self.h, self.shape_prev)
+            self.launch(I.previous_shape_matrices, self.q, self.omega, radii, self.h, self.shape_prev)
 
     def update_velocities(self) -> None:
         """v = (p − x)/h, ω from the shortest arc, x = p, q = normalize(q_p) (step 3 of the
         method), keeping the velocities before it in ``v_pre``; the shapes at the end."""
         if self.uses_v_pre:
             self.v_pre[:] = self.v
-        I.update_velocities(self.x, self.v, self.q, self.omega, self.p, self.qp, self.inv_h)
+        self.launch(I.update_velocities, self.x, self.v, self.q, self.omega, self.p, self.qp, self.inv_h)
         if self.uses_turning:
-            I.shape_matrices(self.q, self.model.radii_s, self.shape_end)
+            self.launch(I.shape_matrices, self.q, self.model.radii_s, self.shape_end)

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ...jit import Launcher
+
 
 class Stage:
     """Base class of the solver's stages; every hook does nothing unless overridden."""
@@ -42,6 +44,8 @@ class Stage:
     def __init__(self, model: Any, settings: Any, work: Any) -> None:
         self.model = model
         self.settings = settings
+        #: calls the stage's kernels (see :class:`~opd_core.jit.Launcher`)
+        self.launch = Launcher()
 
     def label(self) -> str:
         """The stage's name with the options it runs with (for the stage list)."""

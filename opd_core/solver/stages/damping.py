@@ -50,9 +50,9 @@ class Damping(Stage):
         xm = self.x_mid
         np.multiply(v, -0.5 * work.h, out=xm)
         xm += x
-        I.damping_chunk_sums(xm, v, omega, model.m_s, work.shape, model.chunk_start,
+        self.launch(I.damping_chunk_sums, xm, v, omega, model.m_s, work.shape, model.chunk_start,
                              model.chunk_end, model.chunk_body, model.body_ptr_s, self.active,
                              self.sums)
-        I.damping_bodies(self.sums, model.body_chunk_ptr, self.active, model.body_ptr_s, xm,
+        self.launch(I.damping_bodies, self.sums, model.body_chunk_ptr, self.active, model.body_ptr_s, xm,
                          self.body_motion)
-        I.damping_apply(xm, v, omega, model.body_s, model.inv_m_s, self.body_motion, self.factor)
+        self.launch(I.damping_apply, xm, v, omega, model.body_s, model.inv_m_s, self.body_motion, self.factor)

@@ -56,20 +56,20 @@ class PairContacts(Stage):
     def project(self, work, iteration: int) -> None:
         p, x, pairs, props = work.p, work.x, work.pairs, work.props
         for k in range(CONTACT_PASSES):
-            C.contact_counts(p, pairs, props, 0.0, self.seen, False, self.counts)
-            C.pair_contacts(p, x, self.correction, pairs, props, self.counts, self.seen,
+            self.launch(C.contact_counts, p, pairs, props, 0.0, self.seen, False, self.counts)
+            self.launch(C.pair_contacts, p, x, self.correction, pairs, props, self.counts, self.seen,
                             work.shape_prev, work.rest_threshold, self.model.uses_friction,
                             work.relax, k == 0, k == 0 and iteration == 0, self.depth)
-            C.apply_pair_corrections(p, work.dp, self.correction, props.soft, k == 0)
+            self.launch(C.apply_pair_corrections, p, work.dp, self.correction, props.soft, k == 0)
 
     def velocities(self, work) -> None:
         # the push-out of particles gives no speed (before the rigid bodies' pass, which then
         # sees the particles' final velocities)
         pairs, props = work.pairs, work.props
         self.v_after[:] = work.v
-        C.contact_counts(work.x, pairs, props, VELOCITY_CONTACT_TOLERANCE, self.seen, True,
+        self.launch(C.contact_counts, work.x, pairs, props, VELOCITY_CONTACT_TOLERANCE, self.seen, True,
                          self.counts)
-        C.pair_velocities(work.x, work.v_pre, self.v_after, pairs, props, self.counts, self.seen,
+        self.launch(C.pair_velocities, work.x, work.v_pre, self.v_after, pairs, props, self.counts, self.seen,
                           work.shape, work.shape_end, work.inv_h, work.rest_speed,
                           VELOCITY_CONTACT_TOLERANCE, work.v)
 

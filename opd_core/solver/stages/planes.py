@@ -73,7 +73,7 @@ class PlaneContacts(Stage):
     def prepare(self, work) -> None:
         model = self.model
         if self.colliders:
-            CO.collider_planes(work.x, work.p, model.inv_m_s, model.bound_s, self.collider_margin,
+            self.launch(CO.collider_planes, work.x, work.p, model.inv_m_s, model.bound_s, self.collider_margin,
                                model.collider_grid, work.planes)
         if self.settings.iterations > 1:
             if self.ground:
@@ -85,19 +85,19 @@ class PlaneContacts(Stage):
         p, x, dp, props = work.p, work.x, work.dp, work.props
         many = self.settings.iterations > 1
         if self.ground:
-            C.ground_contacts(p, x, dp, work.shape, work.shape_prev, props, work.ground,
+            self.launch(C.ground_contacts, p, x, dp, work.shape, work.shape_prev, props, work.ground,
                               work.relax, self.ground_depth, self.ground_push)
             if many:  # the velocity pass sees contacts of any iteration
                 np.maximum(self.ground_seen, self.ground_push, out=self.ground_seen)
             if self.friction:
-                C.ground_friction(p, x, dp, self.ground_push, props, work.ground)
+                self.launch(C.ground_friction, p, x, dp, self.ground_push, props, work.ground)
         if self.colliders:
-            CO.collider_contacts(p, x, dp, work.shape, work.shape_prev, props, work.planes,
+            self.launch(CO.collider_contacts, p, x, dp, work.shape, work.shape_prev, props, work.planes,
                                  work.relax, self.collider_depth, self.collider_push)
             if many:
                 np.maximum(self.collider_seen, self.collider_push, out=self.collider_seen)
             if self.friction:
-                CO.collider_friction(p, x, dp, self.collider_push, props, work.planes)
+                self.launch(CO.collider_friction, p, x, dp, self.collider_push, props, work.planes)
 
     def velocities(self, work) -> None:
         """Restitution of the plane contacts; rigid bodies refit their velocity."""
@@ -105,12 +105,12 @@ class PlaneContacts(Stage):
         flag = self.rest_flag
         v, props = work.v, work.props
         if self.ground:
-            C.ground_restitution(v, work.v_pre, self.ground_seen, props, work.ground,
+            self.launch(C.ground_restitution, v, work.v_pre, self.ground_seen, props, work.ground,
                                  work.rest_speed, work.shape, work.shape_end, work.inv_h, flag)
         else:
             flag[:] = False
         if self.colliders:
-            CO.collider_restitution(v, work.v_pre, self.collider_seen, props, work.planes,
+            self.launch(CO.collider_restitution, v, work.v_pre, self.collider_seen, props, work.planes,
                                     work.rest_speed, work.shape, work.shape_end, work.inv_h, flag)
         if not model.uses_rigid:
             return
@@ -118,13 +118,13 @@ class PlaneContacts(Stage):
         if not hit.any():
             return
         # the spin terms use the shapes of the substep's start (as the damping does)
-        SM.velocity_chunk_sums(work.x, v, work.omega, model.m_s, flag, work.shape,
+        self.launch(SM.velocity_chunk_sums, work.x, v, work.omega, model.m_s, flag, work.shape,
                                model.chunk_start, model.chunk_end, model.chunk_body,
                                model.body_ptr_s, hit, model.body_mass, VELOCITY_FIT_WEIGHT,
                                self.refit_sums)
-        I.damping_bodies(self.refit_sums, model.body_chunk_ptr, hit, model.body_ptr_s, work.x,
+        self.launch(I.damping_bodies, self.refit_sums, model.body_chunk_ptr, hit, model.body_ptr_s, work.x,
                          self.refit_motion)
-        SM.rigid_velocity_apply(work.x, v, work.omega, model.body_s, model.rigid_s, hit,
+        self.launch(SM.rigid_velocity_apply, work.x, v, work.omega, model.body_s, model.rigid_s, hit,
                                 self.refit_motion)
 
     def max_penetration(self) -> float:

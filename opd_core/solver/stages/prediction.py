@@ -39,7 +39,7 @@ class Prediction(Stage):
         model, s = self.model, self.settings
         self._body_spin(work)
         gx, gy, gz = s.gravity
-        I.predict(work.x, work.v, work.q, work.omega, model.inv_m_s, gx, gy, gz, work.h,
+        self.launch(I.predict, work.x, work.v, work.q, work.omega, model.inv_m_s, gx, gy, gz, work.h,
                   s.max_rotation, work.p, work.qp, model.body_s, self.spin_on, self.spin_centre,
                   self.spin)
         if model.body_count:
@@ -53,10 +53,10 @@ class Prediction(Stage):
         self.spin_centre[:] = work.poses.centre
         self.spin[:] = work.omega[first]
         if model.uses_soft:
-            I.damping_chunk_sums(work.x, work.v, work.omega, model.m_s, work.shape,
+            self.launch(I.damping_chunk_sums, work.x, work.v, work.omega, model.m_s, work.shape,
                                  model.chunk_start, model.chunk_end, model.chunk_body,
                                  model.body_ptr_s, self.spin_soft, self.spin_sums)
-            I.damping_bodies(self.spin_sums, model.body_chunk_ptr, self.spin_soft,
+            self.launch(I.damping_bodies, self.spin_sums, model.body_chunk_ptr, self.spin_soft,
                              model.body_ptr_s, work.x, self.spin_motion)
             soft = self.spin_soft
             self.spin_centre[soft] = self.spin_motion[soft, 0:3]

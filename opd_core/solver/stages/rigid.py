@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rigid_contacts as RC
+from .. import rigid_velocities as RV
 from .. import shape_matching as SM
 from ..model import HEAVY
 from ..records import ContactRows, SubstepStart, VelocityRows, rigid_bodies
@@ -57,11 +58,11 @@ class RigidFit(Stage):
     def project(self, work, iteration: int) -> None:
         model = self.model
         centre, quat = work.poses
-        SM.rigid_chunk_sums(work.p, work.dp, model.m_s, model.pinned_s, model.rest_rel_s,
+        self.launch(SM.rigid_chunk_sums, work.p, work.dp, model.m_s, model.pinned_s, model.rest_rel_s,
                             model.chunk_start, model.chunk_end, model.chunk_body,
                             model.body_rigid, model.body_mass, HEAVY, centre, self.chunk_sums,
                             True)
-        SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, model.body_rigid,
+        self.launch(SM.rigid_bodies_solve, self.chunk_sums, model.body_chunk_ptr, model.body_rigid,
                               model.body_ellipsoids, centre, quat,
                               self.settings.rotation_iterations, False)
         work.dp[:] = 0.0
@@ -112,37 +113,37 @@ class RigidBodyContacts(Stage):
         start.velocity[:] = (np.add.reduceat(model.m_s[:, None] * work.v, first, axis=0)
                              / model.body_mass[:, None])
         # the rigid particles that can touch something this substep (their λ rows reset)
-        RC.rigid_contact_candidates(work.x, work.v, work.shape, self.bodies, work.ground,
+        self.launch(RC.rigid_contact_candidates, work.x, work.v, work.shape, self.bodies, work.ground,
                                     work.planes, work.pairs, work.h, self.margin, self.rows)
 
     def project(self, work, iteration: int) -> None:
         model = self.model
         p, qp, poses = work.p, work.qp, work.poses
         for sweep in range(RIGID_POSITION_SWEEPS):
-            RC.rigid_body_contacts(self.bodies, work.props, work.ground, work.planes, work.pairs,
+            self.launch(RC.rigid_body_contacts, self.bodies, work.props, work.ground, work.planes, work.pairs,
                                    self.start, work.shape, p, work.x, work.v, poses, self.rows,
                                    work.rest_speed, work.relax, sweep == 0)
             # the others see this body where it went (Jacobi between bodies, in passes)
             if self.inter_body:
-                SM.rigid_apply(p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
+                self.launch(SM.rigid_apply, p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                                model.unpinned_rigid_s, poses.centre, poses.quat)
         if self.inter_body:
             # shock propagation through stacks: bottom up, each body out of the ones below it
-            top = RC.rigid_levels(self.bodies, work.props, work.pairs, self.rows,
+            top = self.launch(RC.rigid_levels, self.bodies, work.props, work.pairs, self.rows,
                                   self.vrows.levels)
             if top > 0:
-                RC.rigid_shock_positions(self.bodies, work.props, work.ground, work.planes,
+                self.launch(RC.rigid_shock_positions, self.bodies, work.props, work.ground, work.planes,
                                          work.pairs, work.shape, p, qp, poses, self.rows,
                                          self.vrows.levels, top, SHOCK_SWEEPS)
         if self.soft_partners:
-            RC.soft_partner_pushes(p, work.pairs, work.props, self.rows.impulse)
+            self.launch(RC.soft_partner_pushes, p, work.pairs, work.props, self.rows.impulse)
 
     def velocities(self, work) -> None:
-        RC.rigid_body_velocities(self.bodies, work.props, work.ground, work.planes, work.pairs,
+        self.launch(RV.rigid_body_velocities, self.bodies, work.props, work.ground, work.planes, work.pairs,
                                  self.start, work.shape, work.x, work.v, work.v_pre, work.poses,
                                  self.rows, self.vrows, work.inv_h, work.rest_speed,
                                  RIGID_VELOCITY_SWEEPS, SHOCK_SWEEPS if self.inter_body else 0)
-        RC.set_body_velocities(work.x, work.v, work.omega, self.model.body_s, self.vrows.touched,
+        self.launch(RV.set_body_velocities, work.x, work.v, work.omega, self.model.body_s, self.vrows.touched,
                                work.poses.centre, self.vrows.velocity)
 
     def max_penetration(self) -> float:
@@ -160,5 +161,5 @@ class RigidPoses(Stage):
 
     def project(self, work, iteration: int) -> None:
         model = self.model
-        SM.rigid_apply(work.p, work.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
+        self.launch(SM.rigid_apply, work.p, work.qp, model.q_rest_s, model.rest_rel_s, model.body_s,
                        model.rigid_s, work.poses.centre, work.poses.quat)

@@ -63,13 +63,13 @@ class SoftShapeMatching(Stage):
         model, s = self.model, self.settings
         p, qp = work.p, work.qp
         centre, quat = work.poses
-        SM.ellipsoid_moments(qp, model.q_rest_s, model.radii_s, model.cluster_w_s, model.soft_s,
+        self.launch(SM.ellipsoid_moments, qp, model.q_rest_s, model.radii_s, model.cluster_w_s, model.soft_s,
                              self.moments)
-        SM.cluster_rotations(p, qp, model.q_rest_s, model.x_rest_s, self.moments,
+        self.launch(SM.cluster_rotations, p, qp, model.q_rest_s, model.x_rest_s, self.moments,
                              model.cluster_w_s, model.cluster_wsum_s, model.cluster_rest_centre_s,
                              model.nbr_ptr_s, model.nbr_idx_s, model.soft_s,
                              s.rotation_iterations, self.centre, self.rot, self.quat)
-        SM.rigid_chunk_sums(p, work.dp, model.m_s, model.pinned_s, model.rest_rel_s,
+        self.launch(SM.rigid_chunk_sums, p, work.dp, model.m_s, model.pinned_s, model.rest_rel_s,
                             model.chunk_start, model.chunk_end, model.chunk_body, self.body_soft,
                             model.body_mass, SOFT_PIN_WEIGHT, centre, self.chunk_sums, False)
         # the particles' ellipsoid terms with their current rotations, m_j/5 = (deg_j + 1) ×
@@ -77,10 +77,10 @@ class SoftShapeMatching(Stage):
         np.multiply(self.moments, self.cluster_count, out=self.moments_m)
         self.body_ellipsoids[:] = np.add.reduceat(self.moments_m, model.body_ptr_s[:-1],
                                                   axis=0).reshape(-1, 3, 3)
-        SM.rigid_bodies_solve(self.chunk_sums, model.body_chunk_ptr, self.body_soft,
+        self.launch(SM.rigid_bodies_solve, self.chunk_sums, model.body_chunk_ptr, self.body_soft,
                               self.body_ellipsoids, centre, quat,
                               BODY_ROTATION_ITERATIONS * s.rotation_iterations, True)
-        SM.gather_goals(p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot, self.quat,
+        self.launch(SM.gather_goals, p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot, self.quat,
                         model.cluster_rest_centre_s, model.nbr_ptr_s, model.nbr_idx_s,
                         model.soft_s, model.inv_m_s, self.beta, self.lam, self.residual,
                         model.rest_rel_s, model.body_s, centre, quat, BODY_GOAL_WEIGHT)
