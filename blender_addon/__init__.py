@@ -19,7 +19,7 @@ bl_info = {
     "category": "Physics",
 }
 
-from . import env, operators, panels, properties  # noqa: E402
+from . import env, jobs, operators, panels, properties  # noqa: E402
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(
     properties.classes + operators.classes + panels.classes
@@ -30,8 +30,11 @@ def register() -> None:
     env.configure_numba_cache()  # before anything can import numba
     _register_classes()
     properties.register_properties()
+    # (the stubs type header draw functions as (context); Blender calls them with (header, context))
+    bpy.types.STATUSBAR_HT_header.append(jobs.draw_status_bar)  # type: ignore[arg-type]
 
 
 def unregister() -> None:
+    bpy.types.STATUSBAR_HT_header.remove(jobs.draw_status_bar)  # type: ignore[arg-type]
     properties.unregister_properties()
     _unregister_classes()

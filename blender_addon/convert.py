@@ -18,7 +18,6 @@ from . import env
 #: Every shape key, modifier and file OPD makes carries this prefix; nothing else is touched.
 KEY_PREFIX = "OPD."
 MODIFIER_NAME = "OPD Cache"
-PREVIEW_PREFIX = "OPD Preview: "
 CACHE_DIR = "//opd_cache/"
 
 

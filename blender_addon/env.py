@@ -213,6 +213,36 @@ def forget_multiprocessing_main() -> None:
     sys.modules.pop("__mp_main__", None)
 
 
+def solver_cache_warm() -> bool:
+    """Whether numba's cache holds the solver's kernels, compiled from the core installed now.
+
+    Then the first bake of a session loads them (1-2 s); otherwise it compiles (23-30 s). numba
+    keeps a function's cache in ``<NUMBA_CACHE_DIR>/<dir name>_<sha1 of the dir>/`` as
+    ``<module>.<function>-<line>.py<ver>.nbi`` (``numba.core.caching._CacheLocator``); an index
+    older than its source file is stale (a reinstalled add-on has new file times). A guess for an
+    estimate only: a scene that needs kernels no earlier bake used compiles those.
+    """
+    import hashlib
+
+    folder = os.environ.get("NUMBA_CACHE_DIR")
+    if not folder:
+        return False
+    source_dir = os.path.abspath(os.path.join(os.path.dirname(importlib.import_module(_core_name()).__file__ or ""),
+                                              "solver"))
+    cache = Path(folder) / f"solver_{hashlib.sha1(source_dir.encode()).hexdigest()}"
+    indexes = list(cache.glob("*.nbi")) if cache.is_dir() else []
+    if not indexes:
+        return False
+    for index in indexes:
+        source = Path(source_dir) / (index.name.split(".", 1)[0] + ".py")
+        try:
+            if source.is_file() and index.stat().st_mtime < source.stat().st_mtime:
+                return False
+        except OSError:
+            return False
+    return True
+
+
 def first_compile_pending() -> bool:
     """True until the first bake of this Blender session has compiled the kernels."""
     return not _compiled

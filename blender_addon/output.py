@@ -195,35 +195,6 @@ def remove_point_cache(obj: Any, delete_file: bool = True) -> int:
     return len(mods)
 
 
-# ------------------------------------------------------------------ preview
-def preview_object(obj: Any) -> Any:
-    return bpy.data.objects.get(convert.PREVIEW_PREFIX + obj.name)
-
-
-def remove_preview(obj: Any) -> None:
-    prev = preview_object(obj)
-    if prev is not None:
-        mesh = prev.data
-        bpy.data.objects.remove(prev)
-        if mesh is not None and mesh.users == 0:
-            bpy.data.meshes.remove(mesh)
-
-
-def write_preview(context: Any, obj: Any, vertices: np.ndarray, faces: np.ndarray) -> Any:
-    """Replace the wireframe preview object of ``obj`` (world-space ellipsoids)."""
-    remove_preview(obj)
-    name = convert.PREVIEW_PREFIX + obj.name
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(np.asarray(vertices, dtype=np.float64).tolist(), [], np.asarray(faces).tolist())
-    mesh.update()
-    prev = bpy.data.objects.new(name, mesh)
-    prev.display_type = "WIRE"
-    prev.hide_render = True
-    prev.hide_select = True
-    context.scene.collection.objects.link(prev)
-    return prev
-
-
 # ------------------------------------------------------------------ all of it
 def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_frame: int, blend_dir: str) -> None:
     """Replace OPD's output of ``obj`` with a bake of (F, V, 3) object-space ``positions``.

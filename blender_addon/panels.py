@@ -1,100 +1,264 @@
-"""Panels: the Physics tab of the Properties editor and an "OPD" tab in the 3D view's sidebar.
+"""Panels, modelled on Blender's own Soft Body and Cloth panels: one panel per topic, each
+collapsible, short labels (the long names are in the tooltips) so that they fit the Properties
+editor's default width (222 px at 1280×800).
 
-Both draw the same content (object role, material, generator, pins; scene settings; buttons).
-Drawing never imports numpy or the core.
+Properties ▸ Physics ▸ **OPD Oriented Particles** (Role, and what the object has)
+
+- Material (soft body): stiffness, density, damping
+- Particles (soft body): the generator's settings, Generate, the count, the preview toggle
+- Goals and Pins (soft body): the pin group (goals come here, issue 17)
+- Collision (soft body or collider): friction, bounce, self collision / the collider's friction
+- Solver, Cache, Quality Report (scene-wide, marked with the scene icon; shown for soft bodies,
+  the only objects a bake starts from)
+
+The 3D view's sidebar (N) has an OPD tab with the same panels under two headings, Object and
+Scene. Every panel is defined once (:class:`_Topic`) and made into a class per place by
+:func:`_panel_classes`. Drawing never imports numpy or the core.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import bpy
 
-#: Above this many frames × vertices (MB of .blend by the measured 1.6 MB per 1k vertices per 100
-#: frames) the panel recommends the point cache.
+from . import jobs
+
+#: Above this many MB of .blend (convert.shape_key_cost_mb) the panel recommends the point cache.
 SHAPE_KEY_WARN_MB = 100.0
 
 
-def _draw_object(layout: Any, obj: Any) -> None:
+# ------------------------------------------------------------------ small helpers
+def _is_soft(obj: Any) -> bool:
+    return obj is not None and obj.type == "MESH" and obj.opd.role == "SOFT_BODY"
+
+
+def _soft_bodies(objects: Any) -> list[Any]:
+    return [o for o in objects if _is_soft(o)]
+
+
+def _busy(scene: Any) -> bool:
+    """A job of this session runs (a ``job`` value saved by an autosave mid-job is ignored)."""
+    return jobs.running["job"] is not None and scene.opd.job != "NONE"
+
+
+def _megabytes(n_bytes: float) -> str:
+    mb = n_bytes / 1e6
+    return f"{mb:.1f} MB" if mb < 100 else f"{mb:.0f} MB"
+
+
+def draw_progress(layout: Any, s: Any, details: bool = True) -> None:
+    """The running job's progress bar with its phase ("Frame 7/48"), and below it the rest of
+    the status ("4.4 fps · 9 s left") when ``details``. Blender 4.0+ draws its own progress
+    bar, 3.x a slider of ``scene.opd.progress``."""
+    head, _, rest = s.status.partition(" · ")
+    col = layout.column(align=True)
+    col.use_property_split = False  # the whole width for the bar, not a cut-off label beside it
+    if hasattr(col, "progress"):
+        col.progress(factor=s.progress / 100.0, type="BAR", text=head)
+    else:
+        col.prop(s, "progress", text=head, slider=True)
+    if rest and details:
+        col.label(text=rest)
+
+
+def _prop_with_unit(layout: Any, data: Any, name: str, unit: str) -> None:
+    """A property whose unit Blender cannot show, with the unit greyed under its value: beside
+    the value (a label, or the field's own text) left the value too little room at the default
+    width (222 px: "100 kg/…" for 1000 kg/m³)."""
+    layout.prop(data, name)
+    split = layout.split(factor=0.4)
+    split.active = False
+    split.label(text="")
+    split.label(text=unit)
+
+
+def _split(layout: Any) -> None:
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+
+
+# ------------------------------------------------------------------ object topics
+def draw_object(layout: Any, context: Any) -> None:
+    obj = context.object
     o = obj.opd
     layout.prop(o, "role")
     if o.role == "NONE":
-        return
+        layout.label(text="Pick a role to simulate", icon="INFO")
+    elif o.role == "SOFT_BODY" and o.baked_frames:
+        layout.label(text=f"Baked frames {o.bake_frame_start}-{o.bake_frame_start + o.baked_frames - 1}",
+                     icon="CHECKMARK")
+    elif o.role == "SOFT_BODY" and o.particle_count:
+        layout.label(text=f"{o.particle_count} particles", icon="INFO")
+
+
+def draw_material(layout: Any, context: Any) -> None:
+    o = context.object.opd
+    col = layout.column()
+    col.prop(o, "stiffness")
+    _prop_with_unit(col, o, "density", "kg/m³")  # Blender has no density unit
+    col.prop(o, "damping")
+
+
+def draw_particles(layout: Any, context: Any) -> None:
+    obj = context.object
+    o = obj.opd
     col = layout.column(align=True)
-    if o.role == "SOFT_BODY":
-        col.prop(o, "stiffness")
-        col.prop(o, "density")
-        col.prop(o, "damping")
-        col.prop(o, "bounce")
-    col.prop(o, "friction")
-    if o.role != "SOFT_BODY":
-        return
-    layout.prop(o, "self_collision")
-    layout.prop_search(o, "pin_group", obj, "vertex_groups", text="Pin Group")
-    box = layout.box()
-    box.label(text="Particles (0 = from mesh size)")
-    col = box.column(align=True)
     col.prop(o, "max_radius")
     col.prop(o, "num_candidate_centers")
+    col = layout.column(align=True)
     col.prop(o, "max_distance_neighbors")
     col.prop(o, "max_num_neighbors")
-    row = box.row()
-    row.operator("opd.generate", icon="MESH_UVSPHERE")
-    if o.particle_count:
-        box.label(text=f"{o.particle_count} particles")
-
-
-def _draw_scene(layout: Any, scene: Any, obj: Any) -> None:
-    s = scene.opd
-    col = layout.column(align=True)
-    row = col.row(align=True)
-    row.prop(scene, "frame_start", text="Start")
-    row.prop(scene, "frame_end", text="End")
-    col.prop(s, "substeps")
-    col.prop(s, "iterations")
-    layout.prop(s, "gravity")
-    row = layout.row(align=True)
-    row.prop(s, "use_ground")
-    sub = row.row()
-    sub.enabled = s.use_ground
-    sub.prop(s, "ground_height", text="Height")
-    layout.prop(s, "output", expand=True)
-    if obj is not None and obj.type == "MESH" and s.output == "SHAPE_KEYS":
-        frames = scene.frame_end - scene.frame_start + 1
-        mb = 1.6 * (len(obj.data.vertices) / 1000.0) * (frames / 100.0)
-        if mb > SHAPE_KEY_WARN_MB:
-            layout.label(text=f"Shape keys: ~{mb:.0f} MB of .blend; Point Cache is lighter", icon="ERROR")
-    if s.is_baking:
-        layout.label(text=s.status or "Baking...", icon="TIME")
+    s = context.scene.opd
+    if _busy(context.scene) and s.job == "GENERATE":
+        col = layout.column()
+        draw_progress(col, s)
+        col.operator("opd.cancel", icon="X")
         return
     row = layout.row(align=True)
-    row.scale_y = 1.3
-    row.operator("opd.bake", icon="PHYSICS")
-    row.operator("opd.free_bake", icon="TRASH")
-    row = layout.row(align=True)
-    row.operator("opd.bake", text="Bake All").all = True
-    row.operator("opd.info", icon="INFO")
-    if obj is not None and obj.opd.last_report:
-        layout.label(text=obj.opd.last_report)
-    _draw_report(layout, s)
+    row.scale_y = 1.2
+    row.enabled = not _busy(context.scene)
+    row.operator("opd.generate", icon="MESH_UVSPHERE")
+    if o.particle_count:
+        row.operator("opd.clear_particles", text="", icon="X")
+        from . import particles
+
+        row = layout.row()
+        system = context.scene.unit_settings.system
+        mass = f"{o.particle_mass:.3g} kg" if system == "NONE" else \
+            bpy.utils.units.to_string(system, "MASS", o.particle_mass, precision=3)
+        row.label(text=f"{o.particle_count} particles, {mass}")
+        row.prop(o, "show_preview", text="", icon="HIDE_OFF" if o.show_preview else "HIDE_ON", emboss=False)
+        if not particles.looks_current(obj):
+            layout.label(text="Changed since Generate", icon="INFO")  # the bake will make new ones
 
 
-def _draw_report(layout: Any, s: Any) -> None:
+def draw_goals(layout: Any, context: Any) -> None:
+    obj = context.object
+    o = obj.opd
+    layout.prop_search(o, "pin_group", obj, "vertex_groups", text="Pins")
+    # Goals (issue 17) go here, below the pins, as Blender's Soft Body ▸ Goal panel lays them
+    # out: goal_default / goal_group / goal_stiffness / goal_damping, then a column with
+    # inherit_velocity, initial_velocity and initial_angular_velocity.
+
+
+def draw_collision(layout: Any, context: Any) -> None:
+    o = context.object.opd
+    col = layout.column()
+    col.prop(o, "friction")
+    if o.role == "SOFT_BODY":
+        col.prop(o, "bounce")
+        row = layout.row()
+        row.use_property_split = False  # a checkbox with its whole label, not a cut-off one
+        row.prop(o, "self_collision")
+    # a collider has friction only: the solver gives colliders no bounce (the soft body's counts
+    # half) and no thickness
+
+
+# ------------------------------------------------------------------ scene topics
+def draw_solver(layout: Any, context: Any) -> None:
+    s = context.scene.opd
+    col = layout.column(align=True)
+    col.prop(s, "substeps")
+    col.prop(s, "iterations")
+    layout.column().prop(s, "gravity")
+    row = layout.row(heading="Ground", align=True)
+    row.prop(s, "use_ground", text="")
+    sub = row.row(align=True)
+    sub.active = s.use_ground
+    sub.prop(s, "ground_height", text="")
+
+
+def _cache_bytes(obj: Any, frames: int) -> tuple[float, bool]:
+    """(bytes the object's bake takes, whether that is measured (files) rather than estimated)."""
+    import os
+
+    from . import particle_preview
+
+    o = obj.opd
+    prev = particle_preview.preview_object(obj)
+    if o.cache_file:
+        total = 0.0
+        for owner in [obj] + ([prev] if prev is not None else []):
+            path = bpy.path.abspath(owner.opd.cache_file) if owner.opd.cache_file else ""
+            total += os.path.getsize(path) if path and os.path.isfile(path) else 0.0
+        return total, True
+    points = len(obj.data.vertices) + (len(prev.data.vertices) if prev is not None else 3 * o.particle_count)
+    return 1.6e6 * (points / 1000.0) * (frames / 100.0), False  # convert.shape_key_cost_mb
+
+
+def draw_cache(layout: Any, context: Any) -> None:
+    scene = context.scene
+    s = scene.opd
+    obj = context.object
+    layout.prop(s, "output")
+    col = layout.column(align=True)
+    col.prop(scene, "frame_start", text="Start")
+    col.prop(scene, "frame_end", text="End")
+    frames = scene.frame_end - scene.frame_start + 1
+    if _is_soft(obj):
+        o = obj.opd
+        if o.baked_frames:
+            size, measured = _cache_bytes(obj, o.baked_frames)
+            kind = "point cache" if o.cache_file else "shape keys"
+            layout.label(text=f"{_megabytes(size)} of {kind}", icon="FILE_CACHE" if measured else "SHAPEKEY_DATA")
+        elif s.output == "SHAPE_KEYS":
+            size, _ = _cache_bytes(obj, frames)
+            if size / 1e6 > SHAPE_KEY_WARN_MB:
+                layout.label(text=f"~{_megabytes(size)} in the .blend", icon="ERROR")
+                layout.label(text="Point Cache is lighter")
+    if _busy(scene):
+        col = layout.column()
+        if s.job == "BAKE":
+            draw_progress(col, s)
+            col.operator("opd.cancel", icon="X")
+        else:
+            col.label(text="Generating particles..." if s.job == "GENERATE" else "Quality report running...",
+                      icon="TIME")
+        return
+    selected = _soft_bodies(context.selected_objects)
+    in_scene = _soft_bodies(scene.objects)
+    if selected:
+        row = layout.row(align=True)
+        row.scale_y = 1.3
+        row.operator("opd.bake", text="Bake" if len(selected) == 1 else f"Bake ({len(selected)})", icon="PHYSICS")
+        sub = row.row(align=True)
+        sub.enabled = any(o.opd.baked_frames for o in selected)
+        sub.operator("opd.free_bake", text="Free", icon="TRASH")
+    if in_scene and (len(in_scene) > len(selected) or not selected):
+        row = layout.row(align=True)
+        row.operator("opd.bake", text=f"Bake All ({len(in_scene)})").all = True
+        sub = row.row(align=True)
+        sub.enabled = any(o.opd.baked_frames for o in in_scene)
+        sub.operator("opd.free_bake", text="Free All").all = True
+    if not in_scene:
+        layout.label(text="No soft bodies in the scene", icon="INFO")
+    elif _is_soft(obj) and obj.opd.baked_frames and obj.opd.bake_seconds:
+        layout.label(text=f"Last bake took {obj.opd.bake_seconds:.1f} s", icon="TIME")
+
+
+def draw_report(layout: Any, context: Any) -> None:
     """The quality report: its settings, button, last table, plot and recommendation."""
     import json
 
-    box = layout.box()
-    box.label(text="Quality Report (error against run time)", icon="GRAPH")
-    col = box.column(align=True)
+    s = context.scene.opd
+    col = layout.column(align=True)
     col.prop(s, "report_tolerance")
     col.prop(s, "report_max_substeps")
     col.prop(s, "report_max_iterations")
     col.prop(s, "report_frames")
-    box.operator("opd.report", icon="GRAPH")
+    if _busy(context.scene) and s.job == "REPORT":
+        col = layout.column()
+        draw_progress(col, s)
+        col.operator("opd.cancel", icon="X")
+    else:
+        row = layout.row()
+        row.enabled = not _busy(context.scene)
+        row.operator("opd.report", icon="GRAPH")
     if not s.report_json:
         return
     doc = json.loads(s.report_json)
-    grid = box.grid_flow(columns=3, even_columns=True, align=True)
+    grid = layout.grid_flow(columns=3, even_columns=True, align=True)
     for head in ("setting", "time s", "error %"):
         grid.label(text=head)
     for r in doc["rows"]:
@@ -102,15 +266,78 @@ def _draw_report(layout: Any, s: Any) -> None:
         grid.label(text=f"{r['seconds']:.3g}")
         grid.label(text=f"{r['rms_worst_pct']:.3g}")
     if not doc["converged"]:
-        box.label(text=f"Reference not converged ({doc['reference_error_pct']:.2g} %)", icon="ERROR")
+        layout.label(text=f"Reference off by {doc['reference_error_pct']:.2g} %", icon="ERROR")
     rec = doc.get("recommendation")
     if rec:
-        box.label(text=f"Recommended: {rec['substeps']} substeps × {rec['iterations']} iterations", icon="CHECKMARK")
-        box.operator("opd.apply_recommendation", icon="CHECKMARK")
+        layout.label(text=f"Best: {rec['substeps']} substeps × {rec['iterations']} it.", icon="CHECKMARK")
+        layout.operator("opd.apply_recommendation", text="Apply", icon="CHECKMARK")
     img = bpy.data.images.get("OPD Quality Report")
     if img is not None:
         img.preview_ensure()
-        box.template_icon(icon_value=img.preview.icon_id, scale=12.0)
+        layout.template_icon(icon_value=img.preview.icon_id, scale=12.0)
+
+
+# ------------------------------------------------------------------ panel classes
+class _Topic:
+    """One panel's content: its label, tooltip, when it shows, how it draws."""
+
+    def __init__(self, key: str, label: str, draw: Callable[[Any, Any], None], poll: Callable[[Any], bool],
+                 description: str, scene: bool = False, closed: bool = False, split: bool = True) -> None:
+        self.key, self.label, self.draw, self.poll = key, label, draw, poll
+        self.description, self.scene, self.closed, self.split = description, scene, closed, split
+
+
+def _poll_soft(context: Any) -> bool:
+    return _is_soft(context.object)
+
+
+def _poll_role(context: Any) -> bool:
+    obj = context.object
+    return obj is not None and obj.type == "MESH" and obj.opd.role != "NONE"
+
+
+OBJECT_TOPICS = (
+    _Topic("material", "Material", draw_material, _poll_soft,
+           "How stiff, heavy and damped the body is"),
+    _Topic("particles", "Particles", draw_particles, _poll_soft,
+           "The oriented particles that fill the mesh: how many and how linked (0 = from the mesh size)"),
+    _Topic("goals", "Goals and Pins", draw_goals, _poll_soft,
+           "What holds the body in place", closed=True),
+    _Topic("collision", "Collision", draw_collision, _poll_role,
+           "Friction and bounce against the ground, colliders and other bodies", closed=True),
+)
+SCENE_TOPICS = (
+    _Topic("solver", "Solver", draw_solver, lambda c: True,
+           "Scene-wide: steps per frame, gravity and the ground, shared by every OPD body", scene=True, closed=True),
+    _Topic("cache", "Cache", draw_cache, lambda c: True,
+           "Scene-wide: where baked frames go, the frame range, and baking", scene=True),
+    _Topic("report", "Quality Report", draw_report, lambda c: True,
+           "Error against run time of substeps × iterations on the selected bodies", scene=True, closed=True),
+)
+
+
+def _panel_class(name: str, topic: _Topic, place: dict[str, Any], parent: str, poll: Callable[[Any], bool]) -> type:
+    def draw(self: Any, context: Any) -> None:
+        if topic.split:
+            _split(self.layout)
+        topic.draw(self.layout, context)
+
+    def draw_header(self: Any, context: Any) -> None:
+        self.layout.label(icon="SCENE_DATA")
+
+    attrs: dict[str, Any] = {
+        "bl_idname": name, "bl_label": topic.label, "bl_description": topic.description,
+        "bl_parent_id": parent, "bl_options": {"DEFAULT_CLOSED"} if topic.closed else set(),
+        "poll": classmethod(lambda cls, context: poll(context)), "draw": draw,
+        "__doc__": topic.description, **place,
+    }
+    if topic.scene:
+        attrs["draw_header"] = draw_header
+    return type(name, (bpy.types.Panel,), attrs)
+
+
+PROPERTIES = {"bl_space_type": "PROPERTIES", "bl_region_type": "WINDOW", "bl_context": "physics"}
+SIDEBAR = {"bl_space_type": "VIEW_3D", "bl_region_type": "UI", "bl_category": "OPD"}
 
 
 class OPD_PT_physics(bpy.types.Panel):
@@ -128,32 +355,64 @@ class OPD_PT_physics(bpy.types.Panel):
 
     def draw(self, context: Any) -> None:
         layout: Any = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        _draw_object(layout, context.object)
-        layout.separator()
-        layout.label(text="Scene", icon="SCENE_DATA")
-        _draw_scene(layout, context.scene, context.object)
+        _split(layout)
+        draw_object(layout, context)
 
 
-class OPD_PT_sidebar(bpy.types.Panel):
-    """OPD in the 3D view's sidebar (N panel)"""
+class OPD_PT_sidebar_object(bpy.types.Panel):
+    """The active object's OPD settings in the 3D view's sidebar"""
 
-    bl_idname = "OPD_PT_sidebar"
-    bl_label = "OPD"
+    bl_idname = "OPD_PT_sidebar_object"
+    bl_label = "Object"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "OPD"
 
     def draw(self, context: Any) -> None:
         layout: Any = self.layout
+        _split(layout)
         obj = context.object
-        if obj is not None and obj.type == "MESH":
-            _draw_object(layout, obj)
-        else:
+        if obj is None or obj.type != "MESH":
             layout.label(text="Select a mesh object")
-        layout.separator()
-        _draw_scene(layout, context.scene, obj)
+            return
+        draw_object(layout, context)
 
 
-classes = (OPD_PT_physics, OPD_PT_sidebar)
+class OPD_PT_sidebar_scene(bpy.types.Panel):
+    """The scene's OPD settings in the 3D view's sidebar"""
+
+    bl_idname = "OPD_PT_sidebar_scene"
+    bl_label = "Scene"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "OPD"
+
+    def draw_header(self, context: Any) -> None:
+        layout: Any = self.layout
+        layout.label(icon="SCENE_DATA")
+
+    def draw(self, context: Any) -> None:
+        layout: Any = self.layout
+        soft = _soft_bodies(context.scene.objects)
+        colliders = [o for o in context.scene.objects if o.type == "MESH" and o.opd.role == "COLLIDER"]
+        def count(n: int, what: str) -> str:
+            return f"{n} {what}{'' if n == 1 else 's'}"
+
+        layout.label(text=f"{count(len(soft), 'soft body')}, {count(len(colliders), 'collider')}".replace(
+            "bodys", "bodies"))
+
+
+def _panel_classes() -> tuple[type, ...]:
+    made: list[type] = [OPD_PT_physics]
+    for topic in OBJECT_TOPICS + SCENE_TOPICS:
+        made.append(_panel_class(f"OPD_PT_{topic.key}", topic, PROPERTIES, "OPD_PT_physics",
+                                 _poll_soft if topic.scene else topic.poll))
+    made += [OPD_PT_sidebar_object, OPD_PT_sidebar_scene]
+    for topic in OBJECT_TOPICS:
+        made.append(_panel_class(f"OPD_PT_sidebar_{topic.key}", topic, SIDEBAR, "OPD_PT_sidebar_object", topic.poll))
+    for topic in SCENE_TOPICS:
+        made.append(_panel_class(f"OPD_PT_sidebar_{topic.key}", topic, SIDEBAR, "OPD_PT_sidebar_scene", topic.poll))
+    return tuple(made)
+
+
+classes = _panel_classes()

@@ -11,6 +11,8 @@ properties are defined when the add-on is enabled, before numpy may be importabl
 
 from __future__ import annotations
 
+from typing import Any
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -39,6 +41,27 @@ OUTPUT_ITEMS = [
 ]
 
 
+def _get_show_preview(self: Any) -> bool:
+    from . import particle_preview
+
+    return particle_preview.is_shown(self.id_data, bpy.context.view_layer)
+
+
+def _set_show_preview(self: Any, value: bool) -> None:
+    """Show or hide the preview; showing particles that have no preview (yet) makes one."""
+    from . import particle_preview
+
+    obj = self.id_data
+    if particle_preview.set_shown(obj, bpy.context.view_layer, value) or not value:
+        return
+    from . import particles
+
+    env.core()
+    graph = particles.any_stored_graph(obj)
+    if graph is not None:
+        particle_preview.write_preview(bpy.context, obj, graph)
+
+
 class OPD_PG_object(bpy.types.PropertyGroup):
     """Per-object OPD settings (``obj.opd``)."""
 
@@ -52,8 +75,9 @@ class OPD_PG_object(bpy.types.PropertyGroup):
         default=D.STIFFNESS, min=0.0, max=1.0, subtype="FACTOR",
     )
     density: FloatProperty(  # type: ignore[valid-type]
-        name="Density", description="Mass per volume of the particles (water is 1000 kg/m³)",
-        default=D.DENSITY, min=1e-3, soft_max=20000.0,
+        name="Density", description="Mass per volume in kg/m³ (water 1000, rubber 1100, wood 600); a change "
+                                    "needs new particles (their masses)",
+        default=D.DENSITY, min=1e-3, soft_max=20000.0, precision=0,
     )
     friction: FloatProperty(  # type: ignore[valid-type]
         name="Friction", description="Coulomb friction coefficient against the ground, colliders and other bodies",
@@ -73,30 +97,45 @@ class OPD_PG_object(bpy.types.PropertyGroup):
         default=D.SELF_COLLISION,
     )
     pin_group: StringProperty(  # type: ignore[valid-type]
-        name="Pin Group",
+        name="Pins",
         description="Vertex group whose vertices (weight > 0.5) stay where they are; empty pins nothing",
         default="",
     )
     # generator ---------------------------------------------------------------------------
     max_radius: FloatProperty(  # type: ignore[valid-type]
-        name="Max Radius", description="Largest ellipsoid semi-axis; 0 derives it from the mesh size",
+        name="Radius", description="Largest ellipsoid semi-axis (Max Radius); alone it also sets the particle "
+                                   "count. 0 derives it from the mesh size",
         default=0.0, min=0.0, soft_max=10.0, unit="LENGTH", precision=4,
     )
     num_candidate_centers: IntProperty(  # type: ignore[valid-type]
-        name="Candidate Centers", description="Sample points the generator chooses particle centres from; 0 derives it",
+        name="Count", description="About how many particles to make (Candidate Centers); 0 derives it (1500, or "
+                                  "from Radius when that is set)",
         default=0, min=0, soft_max=20000,
     )
     max_distance_neighbors: FloatProperty(  # type: ignore[valid-type]
-        name="Neighbour Distance",
-        description="Particles closer than this many radii become neighbours; 0 derives it",
-        default=0.0, min=0.0, soft_max=5.0,
+        name="Reach", description="Longest link between two particle centres (Neighbour Distance); 0 derives it "
+                                  "(about 2.4 particle spacings)",
+        default=0.0, min=0.0, soft_max=5.0, unit="LENGTH", precision=4,
     )
     max_num_neighbors: IntProperty(  # type: ignore[valid-type]
-        name="Max Neighbours", description="Most neighbours per particle; 0 derives it",
+        name="Links", description="Most neighbours a particle is linked to (Max Neighbours); 0 derives it (9)",
         default=0, min=0, soft_max=32,
+    )
+    show_preview: BoolProperty(  # type: ignore[valid-type]
+        name="Show Particles",
+        description="Show the particles as orange ellipsoids in front of the mesh (they follow the bake); "
+                    "the preview object's eye in the Outliner",
+        get=_get_show_preview, set=_set_show_preview,
     )
     # what OPD made (read-only bookkeeping, used by free bake and re-bake) -----------------
     particle_count: IntProperty(name="Particles", default=0, options={"HIDDEN"})  # type: ignore[valid-type]
+    particle_bodies: IntProperty(name="Particle Bodies", default=0, options={"HIDDEN"})  # type: ignore[valid-type]
+    particle_mass: FloatProperty(  # type: ignore[valid-type]
+        name="Mass", description="Total mass of the particles", default=0.0, unit="MASS", options={"HIDDEN"})
+    generate_seconds: FloatProperty(  # type: ignore[valid-type]
+        name="Generate Time", description="Seconds the last generation took", default=0.0, options={"HIDDEN"})
+    bake_frame_start: IntProperty(name="Baked From", default=0, options={"HIDDEN"})  # type: ignore[valid-type]
+    bake_seconds: FloatProperty(name="Bake Time", default=0.0, options={"HIDDEN"})  # type: ignore[valid-type]
     created_basis: BoolProperty(  # type: ignore[valid-type]
         name="OPD Made Basis", description="OPD added the Basis shape key (removed again by Free Bake)",
         default=False, options={"HIDDEN"},
@@ -152,10 +191,18 @@ class OPD_PG_scene(bpy.types.PropertyGroup):
     report_json: StringProperty(  # type: ignore[valid-type]
         name="Quality Report", description="The last quality report's table (JSON)", default="", options={"HIDDEN"},
     )
-    # UI state of a running modal bake
-    is_baking: BoolProperty(name="Baking", default=False, options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
-    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR", options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
-    status: StringProperty(name="Status", default="", options={"HIDDEN", "SKIP_SAVE"})  # type: ignore[valid-type]
+    # what panels show of the running job (opd.generate / opd.bake): display only, the job
+    # itself lives in jobs.running; a value saved mid-job (autosave) is ignored by the panels
+    job: EnumProperty(  # type: ignore[valid-type]
+        name="Job", items=[("NONE", "None", ""), ("GENERATE", "Generate", ""), ("BAKE", "Bake", ""),
+                           ("REPORT", "Quality Report", "")],
+        default="NONE", options={"HIDDEN"},
+    )
+    progress: FloatProperty(  # type: ignore[valid-type]
+        name="Progress", description="Share of the job done (of the frames, for a bake)", default=0.0, min=0.0,
+        max=100.0, subtype="PERCENTAGE", precision=0, options={"HIDDEN"},
+    )
+    status: StringProperty(name="Status", default="", options={"HIDDEN"})  # type: ignore[valid-type]
 
 
 classes = (OPD_PG_object, OPD_PG_scene)

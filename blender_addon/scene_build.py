@@ -6,12 +6,13 @@ that a worker thread can bake without touching Blender.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
-from . import convert, env
+from . import convert, env, particles
 
 
 @dataclass
@@ -65,10 +66,57 @@ def mesh_arrays(obj: Any) -> tuple[np.ndarray, np.ndarray]:
     return convert.mesh_vertices(mesh), convert.mesh_triangles(mesh)
 
 
-def body_spec(obj: Any) -> Any:
+@dataclass
+class ParticleInputs:
+    """What shapes one object's particles, read in the main thread (a worker generates from it).
+
+    ``key`` is :func:`.particles.particle_key` of the rest; ``panel`` the cheap inputs the panel
+    compares (:func:`.particles.panel_inputs`); ``previous_seconds`` how long the object's last
+    generation took (an estimate for this one, 0 if unknown).
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    matrix_world: np.ndarray
+    settings: Any
+    key: str
+    panel: dict[str, Any]
+    previous_seconds: float = 0.0
+
+    def world_vertices(self) -> np.ndarray:
+        return env.core_module("scene").transform_points(self.matrix_world, self.vertices)
+
+
+def particle_inputs(obj: Any) -> ParticleInputs:
+    vertices, faces = mesh_arrays(obj)
+    matrix = convert.matrix_to_array(obj.matrix_world)
+    settings = generator_settings(obj)
+    key = particles.particle_key(vertices, faces, matrix, settings.to_dict(), env.core().__version__)
+    return ParticleInputs(obj.name, vertices, faces, matrix, settings, key, particles.panel_inputs(obj),
+                          float(obj.opd.generate_seconds))
+
+
+def generate(inputs: ParticleInputs) -> Any:
+    """The world-space graph of ``inputs``: exactly the call a bake without a graph makes
+    (``opd_core.bake.prepare``), so a stored graph bakes bit-identically to a fresh one. Needs no
+    ``bpy``: runs in a worker thread."""
+    generator = env.core_module("generator")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the generator's warnings are in graph.meta
+        return generator.generate_graph(inputs.world_vertices(), inputs.faces, inputs.settings)
+
+
+def body_spec(obj: Any, inputs: ParticleInputs | None = None, graph: Any = None) -> Any:
+    """The core's ``BodySpec`` of ``obj``; ``graph`` (world space) skips its generation."""
     scene_mod = env.core_module("scene")
     errors = _core_errors()
-    vertices, faces = mesh_arrays(obj)
+    if inputs is None:
+        vertices, faces = mesh_arrays(obj)
+        matrix = convert.matrix_to_array(obj.matrix_world)
+        settings = generator_settings(obj)
+    else:
+        vertices, faces, matrix, settings = inputs.vertices, inputs.faces, inputs.matrix_world, inputs.settings
     try:
         pins = convert.group_vertices(obj, obj.opd.pin_group)
     except KeyError:
@@ -82,10 +130,11 @@ def body_spec(obj: Any) -> Any:
         name=obj.name,
         vertices=vertices,
         faces=faces,
-        matrix_world=convert.matrix_to_array(obj.matrix_world),
+        matrix_world=matrix,
         material=material(obj),
-        generator=generator_settings(obj),
+        generator=settings,
         pin_vertices=pins,
+        graph=graph,
     )
 
 
@@ -118,14 +167,16 @@ def collider_objects(scene: Any) -> list[Any]:
     return [o for o in scene.objects if o.opd.role == "COLLIDER"]
 
 
-def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any]) -> Any:
-    """The core ``Scene`` for ``bodies`` (soft-body objects) and ``colliders`` in ``scene``."""
+def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any],
+                body_specs: Sequence[Any] | None = None) -> Any:
+    """The core ``Scene`` for ``bodies`` (soft-body objects) and ``colliders`` in ``scene``;
+    ``body_specs`` replaces the ``BodySpec`` of each body when given."""
     scene_mod = env.core_module("scene")
     solver = env.core_module("solver")
     ground = solver.Ground(height=float(scene.opd.ground_height)) if scene.opd.use_ground else None
     return scene_mod.Scene(
         solver=solver_settings(scene),
-        bodies=tuple(body_spec(o) for o in bodies),
+        bodies=tuple(body_specs) if body_specs is not None else tuple(body_spec(o) for o in bodies),
         ground=ground,
         colliders=tuple(collider_spec(o) for o in colliders),
         frame_start=int(scene.frame_start),

@@ -58,8 +58,10 @@ def _assert(checks, name):
     "register_imports_nothing_heavy",
     "property_defaults_equal_core_dataclasses",
     "generate",
+    "bake_reuses_the_generated_particles_only_while_their_inputs_hold",
     "core_reference_bake",
     "bake_shape_keys",
+    "preview_follows_the_bake",
     "shape_keys_equal_core_pc2",
     "shape_keys_play_frame_f_at_frame_f",
     "user_data_survives_bake",
@@ -72,12 +74,14 @@ def _assert(checks, name):
     "info_operator",
     "quality_report_operator",
     "free_bake_removes_exactly_opd_data",
+    "clear_particles_removes_graph_and_preview",
     "point_cache_plays_same_positions",
     "basis_made_by_opd_is_removed_by_free_bake",
     "several_bodies_and_parenting_bake_together",
     "collider_bakes_and_is_left_untouched",
     "panels_draw_existing_properties_and_operators",
     "headless_script_runs_in_bpy",
+    "particles_survive_save_and_reload",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

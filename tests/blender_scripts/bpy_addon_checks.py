@@ -73,6 +73,9 @@ operators = importlib.import_module(f"{PKG}.operators")
 bake_job = importlib.import_module(f"{PKG}.bake_job")
 scene_build = importlib.import_module(f"{PKG}.scene_build")
 convert = importlib.import_module(f"{PKG}.convert")
+preview_mod = importlib.import_module(f"{PKG}.particle_preview")
+particles_mod = importlib.import_module(f"{PKG}.particles")
+jobs_mod = importlib.import_module(f"{PKG}.jobs")
 results["numba_cache_dir"] = os.environ.get("NUMBA_CACHE_DIR", "")
 
 # ------------------------------------------------------------------ the scene
@@ -198,14 +201,86 @@ def _defaults() -> str:
     return f"{len(pairs)} properties"
 
 
+def preview_instances(prev: Any) -> list[np.ndarray]:
+    """World matrices of the preview's evaluated ellipsoid instances."""
+    dg = bpy.context.evaluated_depsgraph_get()
+    return [np.array(i.matrix_world) for i in dg.object_instances
+            if i.is_instance and i.parent is not None and i.parent.original == prev]
+
+
+def ellipsoid_matrices(x: np.ndarray, q: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(N, 4, 4): rotation · diag(radii) + centre, what each instance's matrix must be."""
+    from_q = env.core_module("quaternion").quat_to_matrix_np(q)
+    m = np.zeros((x.shape[0], 4, 4))
+    m[:, :3, :3] = from_q * radii[:, None, :]
+    m[:, :3, 3] = x
+    m[:, 3, 3] = 1.0
+    return m
+
+
 @check("generate")
 def _generate() -> str:
+    t = time.perf_counter()
     status = bpy.ops.opd.generate(objects="Suzanne")
+    results["timings"]["generate"] = time.perf_counter() - t
     assert status == {"FINISHED"}, status
-    prev = bpy.data.objects.get(convert.PREVIEW_PREFIX + "Suzanne")
-    assert prev is not None and len(prev.data.vertices) > 0, "no preview object"
-    assert obj.opd.particle_count > 0
-    return f"{obj.opd.particle_count} particles, preview {len(prev.data.vertices)} vertices"
+    prev = bpy.data.objects.get(preview_mod.PREFIX + "Suzanne")
+    assert prev is not None, "no preview object"
+    n = obj.opd.particle_count
+    assert n > 0
+    # cheap: three points per particle, ellipsoids drawn by instancing, solid orange, in front
+    assert len(prev.data.vertices) == 3 * n, (len(prev.data.vertices), n)
+    assert [m.type for m in prev.modifiers] == ["NODES"], [m.type for m in prev.modifiers]
+    assert prev.show_in_front and prev.hide_select and prev.hide_render and prev.display_type != "WIRE"
+    assert tuple(prev.users_collection) == tuple(obj.users_collection), [c.name for c in prev.users_collection]
+    assert obj.opd.show_preview, "a fresh preview is shown"
+    graph = particles_mod.any_stored_graph(obj)
+    assert graph is not None and graph.particle_count == n
+    got = np.array(preview_instances(prev))
+    want = ellipsoid_matrices(graph.x, graph.q, graph.radii)
+    assert got.shape == want.shape, (got.shape, want.shape)
+    err = float(np.abs(got - want).max())
+    assert err < 1e-5, f"instances are not the particles' ellipsoids (off by {err})"
+    # the same inputs again: the stored particles are kept, not generated again
+    t = time.perf_counter()
+    assert bpy.ops.opd.generate(objects="Suzanne") == {"FINISHED"}
+    again = time.perf_counter() - t
+    assert particles_mod.any_stored_graph(obj).x.tobytes() == graph.x.tobytes()
+    return f"{n} particles, preview {len(prev.data.vertices)} points, instances off by {err:.1e}; again {again:.2f} s"
+
+
+@check("bake_reuses_the_generated_particles_only_while_their_inputs_hold")
+def _reuse() -> str:
+    job = bake_job.BakeJob(bpy.context, [obj])
+    try:
+        assert job.reused == ["Suzanne"] and job.to_generate == [], (job.reused, job.to_generate)
+        assert job.scene.bodies[0].graph is not None
+    finally:
+        job.cleanup()
+    changed = []
+    for prop, value in (("density", 500.0), ("num_candidate_centers", 300), ("location", (0.2, -0.1, 1.4))):
+        old = getattr(obj, prop) if prop == "location" else getattr(obj.opd, prop)
+        old = tuple(old) if prop == "location" else old
+        setattr(obj if prop == "location" else obj.opd, prop, value)
+        bpy.context.view_layer.update()
+        job = bake_job.BakeJob(bpy.context, [obj])
+        job.cleanup()
+        setattr(obj if prop == "location" else obj.opd, prop, old)
+        bpy.context.view_layer.update()
+        assert job.to_generate == ["Suzanne"], f"{prop} changed but the bake kept the old particles"
+        changed.append(prop)
+    # a moved vertex changes the key too (the panel's cheap check cannot see it; the bake does)
+    co = convert.get_positions(mesh.shape_keys.key_blocks["Basis"].data, V).copy()
+    moved = co.copy()
+    moved[0, 2] += 0.01
+    convert.set_positions(mesh.shape_keys.key_blocks["Basis"].data, moved)
+    try:
+        job = bake_job.BakeJob(bpy.context, [obj])
+        job.cleanup()
+        assert job.to_generate == ["Suzanne"], "a moved vertex kept the old particles"
+    finally:
+        convert.set_positions(mesh.shape_keys.key_blocks["Basis"].data, co)
+    return f"reused; regenerated after changing {changed} and a vertex"
 
 
 @check("core_reference_bake")
@@ -218,6 +293,7 @@ def _reference() -> str:
     res = core_bake.bake(core_scene, out)
     results["timings"]["core_bake_first"] = time.perf_counter() - t
     reference["pc2"] = pc2.read_pc2(res.pc2_paths["Suzanne"])
+    reference["particles"] = res.particles_npz
     assert reference["pc2"].positions.shape == (24, V, 3), reference["pc2"].positions.shape
     moved = float(np.abs(reference["pc2"].positions[-1] - reference["pc2"].positions[0]).max())
     assert moved > 1e-3, f"the body did not move ({moved})"
@@ -234,7 +310,28 @@ def _bake() -> str:
     opd = [n for n in names if convert.is_opd_key(n)]
     assert opd == [convert.key_name(f) for f in range(1, 25)], opd[:3]
     assert names[:2] == ["Basis", "UserKey"], names[:3]
-    return f"{len(opd)} keys"
+    assert "reused from Generate" in obj.opd.last_report, obj.opd.last_report
+    return f"{len(opd)} keys; {obj.opd.last_report}"
+
+
+@check("preview_follows_the_bake")
+def _preview_follows() -> str:
+    prev = preview_mod.preview_object(obj)
+    assert prev is not None
+    keys = [kb.name for kb in prev.data.shape_keys.key_blocks] if prev.data.shape_keys else []
+    assert [k for k in keys if convert.is_opd_key(k)] == [convert.key_name(f) for f in range(1, 25)], keys[:3]
+    parts = env.core_module("bake").load_particles(reference["particles"])
+    graph = particles_mod.any_stored_graph(obj)
+    worst = 0.0
+    for f in (1, 12, 24):
+        scene.frame_set(f)
+        got = np.array(preview_instances(prev))
+        want = ellipsoid_matrices(parts["x"][f - 1], parts["q"][f - 1], graph.radii)
+        worst = max(worst, float(np.abs(got - want).max()))
+    scene.frame_set(1)
+    moved = float(np.abs(parts["x"][-1] - parts["x"][0]).max())
+    assert worst < 1e-4 * max(1.0, moved), f"the preview's ellipsoids are off the baked particles by {worst}"
+    return f"ellipsoids on the baked particles at frames 1, 12, 24 (off by {worst:.1e}; they moved {moved:.2f} m)"
 
 
 @check("shape_keys_equal_core_pc2")
@@ -341,8 +438,10 @@ def _generate_with_mesh_arrays(planted: Callable[[Any], Any]) -> tuple[str, set[
         except RuntimeError as exc:  # how bpy.ops surfaces both an ERROR report and an exception
             message = str(exc)
         reports: list[Any] = []
-        op = type("Op", (), {"all": False, "objects": "Suzanne",
-                             "report": lambda self, kind, text: reports.append((sorted(kind), text))})()
+        # a stand-in for the operator instance: its methods, plain attributes for its properties
+        op = type("Op", (jobs_mod.ModalJob,), {"all": False, "objects": "Suzanne",
+                                               "_prepare": operators.OPD_OT_generate._prepare,
+                                               "report": lambda self, kind, text: reports.append((sorted(kind), text))})()
         try:
             status = operators.OPD_OT_generate.execute(op, bpy.context)
         except ValueError:
@@ -415,7 +514,18 @@ def _free() -> None:
     assert fcurve_paths() == ['key_blocks["UserKey"].value'], fcurve_paths()
     assert [m.name for m in obj.modifiers] == ["UserSubsurf"]
     assert convert.get_positions(mesh.shape_keys.key_blocks["UserKey"].data, V).tobytes() == user_state["UserKey"]
-    assert bpy.data.objects.get(convert.PREVIEW_PREFIX + "Suzanne") is None
+    prev = bpy.data.objects.get(preview_mod.PREFIX + "Suzanne")
+    assert prev is not None and prev.data.shape_keys is None and [m.type for m in prev.modifiers] == ["NODES"], \
+        "free bake must take the preview's motion and leave the particles"
+    assert obj.opd.particle_count > 0 and particles_mod.stored_key(obj)
+
+
+@check("clear_particles_removes_graph_and_preview")
+def _clear() -> None:
+    assert bpy.ops.opd.clear_particles(objects="Suzanne") == {"FINISHED"}
+    assert bpy.data.objects.get(preview_mod.PREFIX + "Suzanne") is None
+    assert obj.opd.particle_count == 0 and particles_mod.stored_key(obj) == ""
+    assert key_names() == ["Basis", "UserKey"] and [m.name for m in obj.modifiers] == ["UserSubsurf"]
 
 
 @check("point_cache_plays_same_positions")
@@ -527,13 +637,26 @@ def _panels() -> str:
     panels = importlib.import_module(f"{PKG}.panels")
     calls: list[str] = []
 
+    class Props:
+        """What ``layout.operator`` returns: only the operator's own properties may be set."""
+
+        def __init__(self, idname: str) -> None:
+            cat, op = idname.split(".")
+            object.__setattr__(self, "_rna", getattr(getattr(bpy.ops, cat), op).get_rna_type())
+
+        def __setattr__(self, name: str, value: Any) -> None:
+            assert name in self._rna.properties, f"operator has no property {name!r}"
+            calls[-1] += f"({name}={value})"  # the operator call this button makes
+
     class Layout:
         """Records what a panel draws and checks every property and operator exists."""
 
         use_property_split = False
         use_property_decorate = False
         enabled = True
+        active = True
         scale_y = 1.0
+        ui_units_x = 0
 
         def prop(self, data: Any, name: str, **kw: Any) -> None:
             assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
@@ -547,10 +670,13 @@ def _panels() -> str:
             cat, op = idname.split(".")
             assert hasattr(getattr(bpy.ops, cat), op), idname
             calls.append(idname)
-            return type("Props", (), {})()
+            return Props(idname)
 
         def label(self, **kw: Any) -> None:
-            calls.append("label")
+            calls.append("label:" + kw.get("text", ""))
+
+        def progress(self, **kw: Any) -> None:
+            calls.append("progress")
 
         def separator(self) -> None:
             pass
@@ -558,23 +684,55 @@ def _panels() -> str:
         def row(self, **kw: Any) -> "Layout":
             return Layout()
 
-        column = box = grid_flow = row
+        column = box = grid_flow = split = row
 
         def template_icon(self, **kw: Any) -> None:
             calls.append("icon")
 
+    topics = panels.OBJECT_TOPICS + panels.SCENE_TOPICS
     scene.opd.output = "SHAPE_KEYS"
-    obj.opd.role = "SOFT_BODY"
-    panels._draw_object(Layout(), obj)
-    panels._draw_scene(Layout(), scene, obj)
-    for role in ("NONE", "COLLIDER"):
+    bpy.context.view_layer.objects.active = obj
+    for other in bpy.context.selected_objects:
+        other.select_set(False)
+    obj.select_set(True)
+    drawn: dict[str, list[str]] = {}
+    for role in ("SOFT_BODY", "COLLIDER", "NONE"):
         obj.opd.role = role
-        panels._draw_object(Layout(), obj)
+        for topic in topics:
+            if topic.poll(bpy.context):
+                calls.clear()
+                topic.draw(Layout(), bpy.context)
+                drawn[f"{role}:{topic.key}"] = list(calls)
     obj.opd.role = "SOFT_BODY"
-    for cls in (panels.OPD_PT_physics, panels.OPD_PT_sidebar):
-        assert hasattr(bpy.types, cls.__name__), cls.__name__
+    # while a job runs: progress and Cancel instead of the buttons
+    saved = jobs_mod.running["job"]
+    try:
+        for kind in ("BAKE", "GENERATE"):
+            jobs_mod.running["job"] = object()
+            scene.opd.job, scene.opd.status, scene.opd.progress = kind, "Frame 3/24 · 4.0 fps · 5 s left", 12.5
+            for topic in topics:
+                calls.clear()
+                topic.draw(Layout(), bpy.context)
+                drawn[f"{kind}:{topic.key}"] = list(calls)
+    finally:
+        jobs_mod.running["job"] = saved
+        scene.opd.job, scene.opd.status, scene.opd.progress = "NONE", "", 0.0
+    assert "opd.bake" in drawn["SOFT_BODY:cache"] and "opd.generate" in drawn["SOFT_BODY:particles"]
+    # a collider cannot be baked: no Bake for the selection, only Bake All (other bodies exist)
+    assert "opd.bake" not in drawn["COLLIDER:cache"] and "opd.bake(all=True)" in drawn["COLLIDER:cache"], \
+        drawn["COLLIDER:cache"]
+    assert "COLLIDER:collision" in drawn and "bounce" not in drawn["COLLIDER:collision"]
+    assert "NONE:collision" not in drawn and "NONE:material" not in drawn
+    for kind in ("BAKE", "GENERATE"):
+        busy = drawn[f"{kind}:cache"] + drawn[f"{kind}:particles"]
+        assert "opd.bake" not in busy and "opd.cancel" in busy, busy
+    assert "progress" in drawn["BAKE:cache"], drawn["BAKE:cache"]
+    # every panel is registered in both places, scene panels carry the scene icon
+    for topic in topics:
+        for name in (f"OPD_PT_{topic.key}", f"OPD_PT_sidebar_{topic.key}"):
+            assert hasattr(bpy.types, name), name
     assert panels.OPD_PT_physics.bl_context == "physics"
-    return f"{len(calls)} items"
+    return f"{len(drawn)} panel drawings"
 
 
 @check("headless_script_runs_in_bpy")
@@ -596,7 +754,29 @@ def _script() -> str:
     assert frames == 3, frames
     assert bpy.ops.opd.free_bake(objects="Suzanne") == {"FINISHED"}
     scene.opd.output = "SHAPE_KEYS"
+    prev = preview_mod.preview_object(obj)
+    assert prev is not None and not [m for m in prev.modifiers if m.type == "MESH_CACHE"], \
+        "free bake left the preview's point cache"
+    assert not os.path.exists(os.path.join(work, "opd_cache", "OPD_Preview_Suzanne.pc2")), \
+        sorted(os.listdir(os.path.join(work, "opd_cache")))
     return f"{script}: 3 frames to {obj.opd.cache_file or path}"
+
+
+@check("particles_survive_save_and_reload")
+def _reload() -> str:
+    key = particles_mod.stored_key(obj)
+    assert key, "the bake did not keep its particles"
+    x = particles_mod.any_stored_graph(obj).x.copy()
+    blend = os.path.join(work, "reload_test.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    bpy.ops.wm.open_mainfile(filepath=blend)  # every Python reference to the old data is gone now
+    again = bpy.data.objects["Suzanne"]
+    assert particles_mod.stored_key(again) == key
+    assert np.array_equal(particles_mod.any_stored_graph(again).x, x)
+    job = bake_job.BakeJob(bpy.context, [again])
+    job.cleanup()
+    assert job.reused == ["Suzanne"], (job.reused, job.to_generate)
+    return f"{again.opd.particle_count} particles reused after reopening {os.path.basename(blend)}"
 
 
 finish()

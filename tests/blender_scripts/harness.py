@@ -99,6 +99,19 @@ def result_of(proc: subprocess.CompletedProcess, what: str) -> dict:
     return json.loads(lines[-1][len("OPD-RESULT "):])
 
 
+def addon_module(name: str):
+    """A Blender-free module of the add-on, from a stand-in package ``opd_addon`` whose
+    ``__init__`` (which imports ``bpy``) never runs."""
+    import importlib
+    import types
+
+    if "opd_addon" not in sys.modules:
+        package = types.ModuleType("opd_addon")
+        package.__path__ = [str(ROOT / "blender_addon")]
+        sys.modules["opd_addon"] = package
+    return importlib.import_module(f"opd_addon.{name}")
+
+
 def blender_34() -> str:
     exe = shutil.which("blender")
     if exe is None:
