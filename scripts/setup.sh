@@ -4,7 +4,8 @@
 #   scripts/setup.sh            core + tests: numpy<2, numba, scipy, trimesh, pytest, mypy,
 #                               fake-bpy-module, ...  (pip install -e .[test])
 #   scripts/setup.sh --blender  also the real Blender: the bpy 5.0.1 module from the package
-#                               index, Debian's blender 3.4.1 binary (apt), and numba + numpy +
+#                               index, Debian's blender 3.4.1 binary and Xvfb (apt; the window
+#                               test runs that Blender on a virtual display), and numba + numpy +
 #                               scipy for that Blender's own Python in .deps/blender-site
 #
 # Debian's Blender runs the system Python (3.11 on bookworm) and ships no numpy. The installed
@@ -26,13 +27,18 @@ PIP=("$PY" -m pip install --quiet --disable-pip-version-check)
 if [ "${1:-}" = "--blender" ]; then
     # bpy 5.0.1 is built against numpy 1.x; keep numpy < 2 pinned while installing it.
     "$PY" -c "import bpy" >/dev/null 2>&1 || "${PIP[@]}" "bpy==5.0.1" "numpy<2"
-    if ! command -v blender >/dev/null 2>&1; then
+    APT_NEEDED=()
+    command -v blender >/dev/null 2>&1 || APT_NEEDED+=(blender)
+    command -v Xvfb >/dev/null 2>&1 || APT_NEEDED+=(xvfb)
+    if [ "${#APT_NEEDED[@]}" -gt 0 ]; then
         SUDO=""
         [ "$(id -u)" -ne 0 ] && SUDO="sudo"
         export DEBIAN_FRONTEND=noninteractive
         $SUDO apt-get update -qq
-        $SUDO apt-get install -y -qq blender >/dev/null
+        $SUDO apt-get install -y -qq "${APT_NEEDED[@]}" >/dev/null
     fi
+    # the window test grabs the virtual display with Pillow (a dependency of matplotlib)
+    "$PY" -c "from PIL import ImageGrab" >/dev/null 2>&1 || "${PIP[@]}" pillow
     # The Python version Debian's Blender runs (its numba/numpy wheels must match it).
     BPY_VER=$(blender -b --factory-startup --python-expr \
         "import sys; print('OPD-PYVER %d.%d' % sys.version_info[:2])" 2>/dev/null | sed -n 's/^OPD-PYVER //p')
