@@ -9,7 +9,8 @@ name         shape     meaning
 ``x``        (N, 3)    float64 rest centres, metres
 ``q``        (N, 4)    float64 rest orientations, unit quaternions **(w, x, y, z)**
 ``radii``    (N, 3)    float64 semi-axes along the columns of rot(q), metres
-``m``        (N,)      float64 masses, kg (density × ellipsoid volume)
+``m``        (N,)      float64 masses, kg (density × ellipsoid volume; the one particle
+                       of a whole solid: density × the mesh's volume)
 ``nbr_ptr``  (N+1,)    int64 CSR row pointers
 ``nbr_idx``  (E2,)     int64 neighbour indices: self excluded, sorted per row, symmetric
 ``body``     (N,)      int64 body (connected component) index, 0..B-1

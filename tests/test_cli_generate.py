@@ -45,7 +45,6 @@ def test_generate_prints_summary_and_writes_files(tmp_path, capsys):
         (["--max-num-neighbors", "0"], "max_num_neighbors = 0"),
         (["--max-distance-neighbors", "0"], "max_distance_neighbors = 0.0"),
         (["--density", "-5"], "density = -5.0"),
-        (["--max-radius", "1000"], "too large"),
         (["--preview", "x.obj"], "preview"),
     ],
 )
@@ -55,6 +54,16 @@ def test_bad_parameters_exit_2_without_output(tmp_path, capsys, extra, words):
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and words in err and err.count("\n") == 1
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_radius_larger_than_the_mesh_gives_one_particle_and_a_warning(tmp_path, capsys):
+    out = tmp_path / "g.npz"
+    rc = main(["generate", str(DATA / "bunny.ply"), "-o", str(out), "--max-radius", "1000"])
+    captured = capsys.readouterr()
+    assert rc == 0 and "particles: 1\n" in captured.out
+    assert captured.err.startswith("warning: max_radius = 1000 m is about this mesh's size or larger")
+    assert "give max_radius <=" in captured.err
+    assert ParticleGraph.load(out).particle_count == 1
 
 
 def test_bad_mesh_files_exit_2(tmp_path, capsys):

@@ -57,14 +57,21 @@ def test_bad_meshes(vertices, faces, words):
     assert words in str(info.value)
 
 
-def test_mesh_too_small_for_one_particle():
-    with pytest.raises(InputError) as info:
-        generate_graph(V * 0.01, F, GeneratorSettings(max_radius=1.0))
-    msg = str(info.value)
-    assert "max_radius = 1 m is too large" in msg and "give max_radius <=" in msg
-    # the suggested radius works
-    ok = float(msg.split("give max_radius <= ")[1].split(" m")[0])
-    assert generate_graph(V * 0.01, F, GeneratorSettings(max_radius=ok)).particle_count >= 1
+def test_mesh_too_small_for_one_particle_is_one_particle_and_a_warning():
+    # (this was an error: "max_radius = 1 m is too large for this mesh"; see test_generator_coarse)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = generate_graph(V * 0.01, F, GeneratorSettings(max_radius=1.0))
+    assert g.particle_count == 1
+    msg = g.meta["warnings"][0]
+    assert "max_radius = 1 m is about this mesh's size or larger" in msg and "give max_radius <=" in msg
+    # the suggested radius gives more particles
+    finer = float(msg.split("give max_radius <= ")[1].split(" m")[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert generate_graph(V * 0.01, F, GeneratorSettings(max_radius=finer)).particle_count > 1
 
 
 def test_too_many_particles_is_refused_quickly():

@@ -10,7 +10,8 @@ Modules, one concept each: :mod:`.settings` (parameters and their mesh-relative 
 (interior samples and Lloyd relaxation),
 :mod:`.sheets` (open surfaces), :mod:`.ellipsoids` (moment fitting), :mod:`.edges`
 (segment-inside edges with a degree cap), :mod:`.bodies` (components and warnings),
-:mod:`.coverage` (quality numbers), :mod:`.pipeline` (the steps in order).
+:mod:`.coverage` (quality numbers), :mod:`.coarse` (one particle for a whole solid, when the
+request is coarser than the body), :mod:`.pipeline` (the steps in order).
 """
 
 from __future__ import annotations

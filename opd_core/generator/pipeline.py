@@ -13,6 +13,12 @@
    (:mod:`.coverage`).
 6. Back to metres; mass = density × ellipsoid volume.
 
+A request coarser than the body (a ``max_radius`` about the mesh's size or larger, or
+``num_candidate_centers`` = 1) skips steps 3–5 and makes the coarsest graph that fits instead
+(:func:`_coarsest`): one particle for the whole solid (:mod:`.coarse`), whose mass is density ×
+the mesh's volume, or, for a solid longer than 2 × ``max_radius``, the fewest particles that fit;
+a ``max_radius`` request that became coarser gets a warning naming both radii and the fix.
+
 Randomness comes from one ``numpy.random.Generator(seed)`` consumed in a fixed order; every
 parallel step answers each point on its own. The same input gives bit-identical graphs, with
 any thread count.
@@ -32,7 +38,7 @@ from .. import __version__
 from ..errors import InputError
 from ..graph import ParticleGraph
 from ..meshio import Mesh
-from . import bodies, coverage, edges, ellipsoids, sampling, sheets
+from . import bodies, coarse, coverage, edges, ellipsoids, sampling, sheets
 from .settings import (DEFAULT_CANDIDATES, DEFAULT_MAX_NEIGHBORS, MAX_RADIUS_PER_SPACING,
                        NEIGHBOR_DISTANCE_PER_RADIUS, GeneratorSettings, ResolvedSettings,
                        spacing_for_count)
@@ -69,8 +75,12 @@ def _normalise(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, float]:
     return (mesh.vertices - lo) / scale, lo, scale
 
 
-def _resolve(settings: GeneratorSettings, volume: float, area_of, scale: float) -> ResolvedSettings:
-    """Spacing and counts in the normalised frame; ``area_of(d)`` gives the sheet area at d."""
+def _resolve(settings: GeneratorSettings, volume: float, area_of, scale: float) -> ResolvedSettings | None:
+    """Spacing and counts in the normalised frame; ``area_of(d)`` gives the sheet area at d.
+
+    None when ``max_radius`` holds less than one particle of the mesh: the caller makes the
+    coarsest graph instead (:func:`_coarsest`).
+    """
     if settings.num_candidate_centers is None and settings.max_radius is not None:
         d = settings.max_radius / scale / MAX_RADIUS_PER_SPACING
         if not d**3 > 0.0:  # (so small that its cube is 0 in floating point)
@@ -80,14 +90,10 @@ def _resolve(settings: GeneratorSettings, volume: float, area_of, scale: float) 
             )
         area = area_of(d)
         n_total = volume / d**3 + area / d**2
-        if n_total < 0.5:
-            # the radius at which the volume (or, without one, the whole surface) holds one particle
-            fit = MAX_RADIUS_PER_SPACING * scale * (volume ** (1 / 3) if volume > 0 else area**0.5)
-            raise InputError(
-                f"max_radius = {settings.max_radius:g} m is too large for this mesh: not even one "
-                f"particle fits (volume {volume * scale**3:.3g} m³); give max_radius <= {fit:.3g} m "
-                f"or leave it unset"
-            )
+        if n_total < 1.0:
+            # (below one particle the rounding below gives a graph of the wrong scale: a bunny at
+            # 0.57 particles became one sheet particle of its hole's rim, 3e-10 m wide)
+            return None
         if n_total > MAX_PARTICLES:
             raise InputError(
                 f"max_radius = {settings.max_radius:g} m would make about {n_total:.3g} particles, "
@@ -251,6 +257,81 @@ def _connect(x, is_volume, res: ResolvedSettings, samples: _Samples):
     return nbr_ptr, nbr_idx, keep, stats
 
 
+#: The whole-solid particle fits within ``max_radius`` if it needs at most this much more (its
+#: ends are then clamped off): a radius typed as a bar's half-length should not split the bar.
+FIT_TOLERANCE = 0.05
+#: A ``max_radius`` request that resolves to fewer particles than this is checked against the
+#: whole-solid particle (0.1–0.2 s): so few are placed poorly by the per-particle pipeline (a
+#: bunny at 2 particles, one of them a sheet, covered 29 % of it), so when the body fits in one
+#: particle of the requested size, that one is the graph. Requests of more particles are never
+#: checked, and their graphs stay what they were.
+COARSE_COUNT = 8
+
+
+def _coarsest(settings: GeneratorSettings, sample: sampling.InteriorSamples | None,
+              hull_points: np.ndarray, volume: float, area_of, scale: float,
+              res: ResolvedSettings | None):
+    """The coarsest graph, where the request asks for it.
+
+    That is ``num_candidate_centers`` = 1, or a ``max_radius`` that resolved (``res``) to less
+    than one particle (None), to one, or to fewer than :data:`COARSE_COUNT` while the whole
+    body fits in one particle of that radius.
+
+    Returns
+    -------
+    single : tuple or None
+        (x, radii, rot) of the one whole-solid particle (:mod:`.coarse`), when it is the graph.
+    resolved : ResolvedSettings
+        The settings used: the single particle's, or the per-particle pipeline's (an open
+        surface gets one sheet particle, whose rule is the same at any count; a solid longer
+        than 2 × ``max_radius`` is split along its length into the fewest particles that fit).
+    coarser : bool
+        The graph is coarser than ``max_radius`` asked for (the caller warns).
+    """
+    one_asked = settings.num_candidate_centers == 1
+    below_one = res is None or res.n_volume + res.n_sheet <= 1
+    clamp = settings.max_radius / scale if settings.max_radius is not None else coarse.UNCLAMPED
+    if sample is None:
+        if one_asked or below_one:
+            return None, _resolve(dataclasses.replace(settings, num_candidate_centers=1), volume,
+                                  area_of, scale), not one_asked
+        return None, res, False
+    x, radii, rot = coarse.whole_solid_particle(sample, hull_points, coarse.UNCLAMPED)
+    fits = radii.max() <= (1.0 + FIT_TOLERANCE) * clamp
+    if not (fits or one_asked):
+        if not below_one:
+            return None, res, False
+        count = int(np.ceil(radii.max() / clamp))
+        # edges as long as a max_radius request's (the seed's ratio to max_radius): the count's
+        # own spacing follows the volume, and left a 1 m bar's 3 particles without edges
+        reach = settings.max_distance_neighbors or NEIGHBOR_DISTANCE_PER_RADIUS * settings.max_radius
+        return None, _resolve(dataclasses.replace(settings, num_candidate_centers=count,
+                                                  max_distance_neighbors=reach), volume, area_of, scale), True
+    radii = np.minimum(radii, clamp)
+    radii = np.maximum(radii, ellipsoids.MIN_AXIS_RATIO * radii[:, :1])
+    used = float(radii.max())
+    max_dist = (settings.max_distance_neighbors / scale if settings.max_distance_neighbors is not None
+                else NEIGHBOR_DISTANCE_PER_RADIUS * used)
+    return (x, radii, rot), ResolvedSettings(
+        spacing=volume ** (1 / 3), max_radius=used, max_distance_neighbors=max_dist,
+        max_num_neighbors=settings.max_num_neighbors or DEFAULT_MAX_NEIGHBORS,
+        n_volume=1, n_sheet=0, seed=settings.seed, density=settings.density,
+    ), not one_asked
+
+
+def _coarse_warning(requested: float, size: float, count: int, used: float, finer: float | None) -> str:
+    """The warning of a graph made coarser than asked: requested and used radius, and the fix
+    (``finer``: a radius that gives more particles, None if no single radius is sure to)."""
+    made = "1 particle" if count == 1 else f"{count} particles"
+    fix = (f"give max_radius <= {finer:.3g} m for more particles" if finer is not None
+           else "give num_candidate_centers for more particles")
+    return (
+        f"max_radius = {requested:g} m is about this mesh's size or larger ({size:.3g} m across), "
+        f"so the graph is the coarsest that fits: {made}, max_radius {used:.3g} m; {fix}, or "
+        f"leave it unset to derive it from the mesh size"
+    )
+
+
 def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None = None) -> ParticleGraph:
     """Fill a mesh with oriented particles and connect them.
 
@@ -269,7 +350,9 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
     ParticleGraph
         ``meta`` holds ``settings`` (given), ``resolved`` (used, metres), ``stats`` (counts,
         ``coverage``, ``coverage_interior``, ``outside``, ``seconds``), ``warnings`` and
-        ``version``. ``normal`` holds the surface cells' face normals.
+        ``version``. ``normal`` holds the surface cells' face normals. A ``max_radius`` about
+        the mesh's size or larger gives the coarsest graph that fits (down to one particle)
+        and a warning, not an error.
 
     Raises
     ------
@@ -293,7 +376,8 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
     rng = np.random.default_rng(settings.seed)
     field = WindingField(v, f)
     used = v[np.unique(f)]
-    volume = sampling.estimate_volume(field, used.min(axis=0), used.max(axis=0), rng)
+    solid_sample = sampling.volume_sample(field, used.min(axis=0), used.max(axis=0), rng)
+    volume = solid_sample.volume if solid_sample is not None else 0.0
     sheet_mask = np.ones(f.shape[0], bool)
 
     def area_of(d: float | None) -> float:
@@ -303,22 +387,51 @@ def generate_graph(vertices: Any, faces: Any, settings: GeneratorSettings | None
         return float(face_area[sheet_mask].sum())
 
     res = _resolve(settings, volume, area_of, scale)
-    samples, res = _sample(field, v, f, sheet_mask, res, rng)
-    x, radii, rot, is_volume, solid = _place(samples, res, rng)
-    closed = f[~sheet_mask] if res.n_volume > 0 else f[:0]
-    x, radii, rot, normal, surface = _tangent(x, radii, rot, is_volume, v, closed, res, settings.seed)
-    nbr_ptr, nbr_idx, keep, edge_stats = _connect(x, is_volume, res, samples)
-    x, radii, rot, is_volume, solid = x[keep], radii[keep], rot[keep], is_volume[keep], solid[keep]
-    normal = normal[keep]
+    single, too_coarse = None, False
+    radius_asked = settings.num_candidate_centers is None and settings.max_radius is not None
+    if settings.num_candidate_centers == 1 or (radius_asked and (res is None or res.n_volume + res.n_sheet < COARSE_COUNT)):
+        single, res, too_coarse = _coarsest(settings, solid_sample, used, volume, area_of, scale, res)
+    if single is not None:
+        x, radii, rot = single
+        is_volume, solid = np.ones(1, bool), np.zeros(1, np.int64)
+        normal = np.zeros((1, 3))  # (the hull's planes are not the mesh's faces)
+        nbr_ptr, nbr_idx, edge_stats = edges.build_edges(x, res.max_distance_neighbors,
+                                                         res.max_num_neighbors, field.inside)
+        edge_stats["dropped_sheet_particles"] = 0
+        solid_pts, inside, surface = solid_sample.points, field.inside, None
+    else:
+        samples, res = _sample(field, v, f, sheet_mask, res, rng)
+        x, radii, rot, is_volume, solid = _place(samples, res, rng)
+        closed = f[~sheet_mask] if res.n_volume > 0 else f[:0]
+        x, radii, rot, normal, surface = _tangent(x, radii, rot, is_volume, v, closed, res, settings.seed)
+        nbr_ptr, nbr_idx, keep, edge_stats = _connect(x, is_volume, res, samples)
+        x, radii, rot, is_volume, solid = x[keep], radii[keep], rot[keep], is_volume[keep], solid[keep]
+        normal = normal[keep]
+        solid_pts = np.concatenate([samples.dense.points, samples.sheet]) if samples.has_dense else samples.sheet
+        inside = samples.grid.inside
     body = bodies.graph_components(nbr_ptr, nbr_idx)
     x_world = x * scale + origin
     warn = bodies.component_warnings(x_world, body, np.diff(nbr_ptr), solid)
-    solid_pts = np.concatenate([samples.dense.points, samples.sheet]) if samples.has_dense else samples.sheet
-    cover = coverage.coverage_stats(solid_pts, x, rot, radii, is_volume, samples.grid.inside, settings.seed,
+    cover = coverage.coverage_stats(solid_pts, x, rot, radii, is_volume, inside, settings.seed,
                                     surface, 0.5 * res.spacing)
 
     radii_world = radii * scale
-    mass = settings.density * ellipsoids.ellipsoid_volumes(radii_world)
+    if single is not None:
+        # the whole solid's mass (see .coarse: one ellipsoid inside the hull holds about half of it)
+        mass = np.array([settings.density * volume * scale**3])
+    else:
+        mass = settings.density * ellipsoids.ellipsoid_volumes(radii_world)
+    if too_coarse:
+        used_radius = float(radii_world.max())
+        if single is not None:
+            # (1 % under the largest radius at which the solid still fits in one particle)
+            finer = 0.99 * used_radius / (1.0 + FIT_TOLERANCE)
+        elif volume == 0.0:
+            # an open surface: the radius whose spacing d holds two sheet particles, A/d² = 2
+            finer = 0.99 * MAX_RADIUS_PER_SPACING * scale * (float(face_area.sum()) / 2) ** 0.5
+        else:
+            finer = None  # (a split solid: below it the count follows the volume again)
+        warn.insert(0, _coarse_warning(settings.max_radius, scale, x.shape[0], used_radius, finer))
     deg = np.diff(nbr_ptr)
     stats = {
         "particles": int(x.shape[0]),

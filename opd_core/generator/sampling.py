@@ -95,6 +95,15 @@ def estimate_volume(field: WindingField, lo: np.ndarray, hi: np.ndarray,
     Returns 0.0 when even the finest grid (about 2M cells) finds fewer than 8 inside points:
     the mesh then has no usable volume (an open sheet, or a solid far thinner than its box).
     """
+    sample = volume_sample(field, lo, hi, rng, min_inside)
+    return sample.volume if sample is not None else 0.0
+
+
+def volume_sample(field: WindingField, lo: np.ndarray, hi: np.ndarray,
+                  rng: np.random.Generator, min_inside: int = 2000) -> InteriorSamples | None:
+    """The jittered grid :func:`estimate_volume` measures the volume with (its inside points),
+    or None when it finds no usable volume. The generator's coarsest graph (one particle for
+    the whole solid, :mod:`.coarse`) takes its moments from these points."""
     # a flat box (an open plane) still gets a grid of bounded size
     ext = np.maximum(hi - lo, 0.01 * np.max(hi - lo))
     cells = 32768
@@ -104,7 +113,7 @@ def estimate_volume(field: WindingField, lo: np.ndarray, hi: np.ndarray,
         n_in = sample.points.shape[0]
         # nothing inside at 262k cells: an open sheet (or a part far thinner than its box)
         if n_in >= min_inside or cells >= 1 << 21 or (n_in == 0 and cells >= 1 << 18):
-            return sample.volume if n_in >= 8 else 0.0
+            return sample if n_in >= 8 else None
         cells *= 8
 
 
