@@ -36,3 +36,10 @@ DENSITY = 1000.0
 REPORT_TOLERANCE_PCT = 1.0
 REPORT_MAX_SUBSTEPS = 16
 REPORT_MAX_ITERATIONS = 4
+# The quality report's cost cap, seconds of solver + skinning per frame: when no swept setting
+# is within the tolerance the sweep goes on until one is or the next would take longer, and no
+# setting above it is recommended. 1 s per frame bakes 10 s of animation at 24 fps in 4 minutes,
+# the longest we expect a user to wait for a bake; and the report's own longest run (24 frames,
+# 3 repeats) then takes about 75 s. (Measured on the five example scenes, 2 shared cores: see
+# docs/accuracy.md.)
+REPORT_MAX_SECONDS_PER_FRAME = 1.0

@@ -1,8 +1,9 @@
 """A tiny PNG plot renderer in numpy, for Blender (which ships no matplotlib).
 
-It draws exactly what :func:`opd_core.report.plot.write_plot` draws with matplotlib, on a log-log
-grid: tested settings as grey dots, the Pareto front as a red polyline with labels, the tolerance
-as a green line. Text uses a 3×5 bitmap font of the characters the labels need.
+It draws what :func:`opd_core.report.plot.write_plot` draws with matplotlib, on a log-log grid:
+the grid's runs as grey dots, the extension's as blue squares, the Pareto front as a red polyline
+with labels, the recommendation as a large green dot, the tolerance as a green line and the cost
+cap as an orange one. Text uses a 3×5 bitmap font of the characters the labels need.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ _GREY = np.array([150, 150, 150], np.uint8)
 _RED = np.array([214, 39, 40], np.uint8)
 _GREEN = np.array([44, 160, 44], np.uint8)
 _BLACK = np.array([30, 30, 30], np.uint8)
+_BLUE = np.array([31, 119, 180], np.uint8)
+_ORANGE = np.array([255, 127, 14], np.uint8)
 
 
 def _text(img: np.ndarray, x: int, y: int, s: str, color: np.ndarray, scale: int = 2) -> None:
@@ -86,15 +89,23 @@ def write_plot_png(
     tolerance_pct: float | None,
     reference_error_pct: float | None,
     size: tuple[int, int] = (720, 520),
+    *,
+    extension: np.ndarray | None = None,
+    recommended: int | None = None,
+    max_seconds_per_frame: float | None = None,
 ) -> Path:
-    """Render the report plot without matplotlib and write it to ``path``."""
+    """Render the report plot without matplotlib and write it to ``path`` (the arguments are
+    :func:`opd_core.report.plot.write_plot`'s; ``times`` are seconds per frame)."""
     w, h = size
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, bottom = 70, w - 20, 40, h - 50
     ok = np.isfinite(errors) & (errors > 0) & np.isfinite(times) & (times > 0)
+    ext = np.zeros(times.shape[0], bool) if extension is None else np.asarray(extension, bool)
     lt = np.log10(times[ok]) if ok.any() else np.array([0.0, 1.0])
     le = np.log10(errors[ok]) if ok.any() else np.array([0.0, 1.0])
     extra = [np.log10(tolerance_pct)] if tolerance_pct else []
+    if max_seconds_per_frame:
+        lt = np.append(lt, np.log10(max_seconds_per_frame))
     tmin, tmax = np.floor(lt.min()), np.ceil(lt.max() + 1e-9)
     emin, emax = np.floor(min([le.min()] + extra)), np.ceil(max([le.max()] + extra) + 1e-9)
     tmax = max(tmax, tmin + 1)
@@ -115,19 +126,31 @@ def write_plot_png(
     _line(img, (left, bottom), (right, bottom), _BLACK)
     _line(img, (left, top), (left, bottom), _BLACK)
     _text(img, left, 12, title.lower(), _BLACK)
-    _text(img, right - 200, h - 18, "time s", _BLACK)
+    _text(img, right - 200, h - 18, "time s per frame", _BLACK)
     _text(img, 8, 24, "error %", _BLACK)
     if tolerance_pct:
         _, y = px(tmin, np.log10(tolerance_pct))
         _line(img, (left, y), (right, y), _GREEN)
+    if max_seconds_per_frame:
+        x, _ = px(np.log10(max_seconds_per_frame), emin)
+        _line(img, (x, top), (x, bottom), _ORANGE)
     for k in np.flatnonzero(ok):
-        _dot(img, *px(np.log10(times[k]), np.log10(errors[k])), _GREY)
+        p = px(np.log10(times[k]), np.log10(errors[k]))
+        if ext[k]:
+            _dot(img, *p, _BLUE, r=4)
+            _dot(img, *p, np.array([255, 255, 255], np.uint8), r=2)
+        else:
+            _dot(img, *p, _GREY)
     pts = [px(np.log10(times[k]), np.log10(errors[k])) for k in front if ok[k]]
     for a, b in zip(pts[:-1], pts[1:]):
         _line(img, a, b, _RED)
     for k, p in zip([k for k in front if ok[k]], pts):
         _dot(img, *p, _RED, r=4)
         _text(img, int(p[0]) + 6, int(p[1]) - 14, labels[k], _RED)
+    if recommended is not None and ok[recommended]:
+        p = px(np.log10(times[recommended]), np.log10(errors[recommended]))
+        _dot(img, *p, _GREEN, r=6)
+        _text(img, int(p[0]) + 8, int(p[1]) + 6, labels[recommended], _GREEN)
     path = Path(path)
     path.write_bytes(encode_png(img))
     return path

@@ -101,6 +101,19 @@ def prepare_scene(scene: Any, frames: int | None) -> PreparedScene:
     )
 
 
+def frame_errors(prepared: PreparedScene, frames: list[list[np.ndarray]],
+                 reference: list[list[np.ndarray]]) -> dict[str, float]:
+    """A run's errors against the reference's frames (both per frame, per body): the worst body's
+    RMS and largest vertex error, at the last and at the worst frame, in % of its diagonal."""
+    accs = [VertexErrorAccumulator(d) for d in prepared.diagonals]
+    for k, ref in enumerate(reference):
+        for b, acc in enumerate(accs):
+            # A run the guard stopped early has no frame k: that is an infinite error.
+            pos = frames[k][b] if k < len(frames) else np.full_like(ref[b], np.inf)
+            acc.add(pos, ref[b])
+    return combine_bodies([a.as_dict() for a in accs])
+
+
 def run_setting(
     prepared: PreparedScene,
     setting: SolverSetting,
@@ -132,13 +145,7 @@ def run_setting(
 
     errors = {k: float("nan") for k in ("rms_last_pct", "max_last_pct", "rms_worst_pct", "max_worst_pct")}
     if reference is not None:
-        accs = [VertexErrorAccumulator(d) for d in prepared.diagonals]
-        for k, ref in enumerate(reference):
-            for b, acc in enumerate(accs):
-                # A run the guard stopped early has no frame k: that is an infinite error.
-                pos = per_frame[k][b] if k < len(per_frame) else np.full_like(ref[b], np.inf)
-                acc.add(pos, ref[b])
-        errors = combine_bodies([a.as_dict() for a in accs])
+        errors = frame_errors(prepared, per_frame, reference)
 
     stats = doc["frames"]
     energy = np.array([f.get("kinetic_energy", 0.0) + f.get("potential_energy", 0.0) for f in stats[1:]])
