@@ -12,7 +12,9 @@ HELP = "generate the ellipsoid graph of a mesh file and print its summary"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mesh", help="mesh file (ply, obj, stl, off, glb, gltf), metres")
     parser.add_argument("-o", "--output", required=True, metavar="GRAPH.npz", help="graph file to write")
-    parser.add_argument("--max-radius", type=float, metavar="R", help="largest ellipsoid semi-axis, metres")
+    parser.add_argument("--max-radius", type=float, metavar="R",
+                        help="largest ellipsoid semi-axis, metres (about the mesh's size or larger: "
+                             "the coarsest graph, down to one particle, and a warning)")
     parser.add_argument("--num-candidate-centers", type=int, metavar="N", help="candidate centres (about the particle count)")
     parser.add_argument("--max-distance-neighbors", type=float, metavar="D", help="longest edge, metres")
     parser.add_argument("--max-num-neighbors", type=int, metavar="K", help="most edges per particle")

@@ -43,7 +43,9 @@ class GeneratorSettings:
     Parameters
     ----------
     max_radius : float or None
-        Largest ellipsoid semi-axis, metres. Alone, it also sets the particle count.
+        Largest ellipsoid semi-axis, metres. Alone, it also sets the particle count; about the
+        mesh's size or larger, it gives the coarsest graph that fits (down to one particle for
+        the whole solid) and a warning.
     num_candidate_centers : int or None
         How many candidate centres are sampled in the volume (and on open sheets); about the
         number of particles made.
