@@ -23,10 +23,16 @@ A scene file (``tomllib``) describes what the Blender add-on describes from its 
     angular_velocity = [0, 0, 0]   # rad/s, world
     stiffness = 1.0          # and every other Material field; friction = sets static and dynamic
     density = 1000.0         # kg/m³ (goes to the generator, which computes the masses)
-    pin_vertices = [0, 1]    # optional: vertices held in place
+    pin_vertices = [0, 1]    # optional: vertices held in place (to the animation, if any)
+    animation = "walk.npz"   # optional: frames (F,) + matrix_world (F, 4, 4) or vertices (F, V, 3)
+    goal_weights = 0.5       # 0..1 pull towards the animation (0 = free), or "weights.npy" (V,)
+    goal_stiffness = 0.5     # 0..1, like stiffness
+    goal_damping = 0.1       # 0..1
+    inherit_velocity = true  # start with the animation's velocity and spin (plus velocity)
     [body.generator]         # GeneratorSettings fields: max_radius, num_candidate_centers, ...
 
-    [[collider]]             # optional static meshes: name, mesh, location, rotation, scale, friction
+    [[collider]]             # optional meshes: name, mesh, location, rotation, scale, friction,
+                             # animation (keyframed or deforming, as a body's)
 
 Unknown keys, wrong types and out-of-range values raise :class:`~opd_core.errors.OPDError`
 naming the file, the table and the key. The keys accepted for ``[solver]``, ``[ground]``, the
@@ -153,7 +159,21 @@ class BodySpec:
     generator : GeneratorSettings
         Defaults to ``GeneratorSettings()``; applied to the world-space mesh.
     pin_vertices : (P,) int64 or None
-        Vertices held in place; the particles nearest to them are pinned.
+        Vertices held in place; the particles nearest to them are pinned (to the animation,
+        when the body has one).
+    animation : Animation or None
+        Where the scene puts the mesh at every frame (:mod:`opd_core.animation`): keyframed
+        ``matrix_world`` rows (which then also place the body at the start frame, instead of
+        ``matrix_world``) or world ``vertices`` rows (an armature).
+    goal_weights : float or (V,) float64
+        How strongly each vertex's particles are pulled towards the animation, 0..1 (0 = free,
+        the default); one number for every vertex.
+    goal_stiffness, goal_damping : float
+        The goal springs' stiffness (0..1, like a material's; weight 1 with stiffness 1
+        follows the animation exactly) and damping (0..1).
+    inherit_velocity : bool
+        Start with the velocity and spin the animation has at the start frame (plus
+        ``velocity`` and ``angular_velocity``).
     graph : ParticleGraph or None
         A graph already generated for this body **in world space**; skips generation.
     source : str
@@ -169,6 +189,11 @@ class BodySpec:
     material: Any = None
     generator: Any = None
     pin_vertices: np.ndarray | None = None
+    animation: Any = None
+    goal_weights: Any = 0.0
+    goal_stiffness: float = 0.5
+    goal_damping: float = 0.0
+    inherit_velocity: bool = True
     graph: Any = None
     source: str = ""
 
@@ -194,6 +219,51 @@ class BodySpec:
             if pins.size and (pins[0] < 0 or pins[-1] >= v.shape[0]):
                 raise InputError(f"{label}: pin_vertices must lie in 0..{v.shape[0] - 1}")
             object.__setattr__(self, "pin_vertices", pins)
+        self._check_animation(label, v.shape[0])
+
+    def _check_animation(self, label: str, vertex_count: int) -> None:
+        from .animation import Animation
+        from .validate import in_range
+
+        a = self.animation
+        if a is not None:
+            if not isinstance(a, Animation):
+                raise InputError(f"{label}: animation must be an Animation, got {type(a).__name__}")
+            if a.vertex_count is not None and a.vertex_count != vertex_count:
+                raise InputError(
+                    f"{label}: the animation moves {a.vertex_count} vertices but the mesh has "
+                    f"{vertex_count}; export the animation from the same mesh")
+        try:
+            w = np.array(self.goal_weights, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{label}: goal_weights must be a number or an array of numbers") from None
+        if w.ndim != 0 and w.shape != (vertex_count,):
+            raise InputError(
+                f"{label}: goal_weights must be one number or one per vertex ({vertex_count}), "
+                f"got shape {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0.0) or np.any(w > 1.0):
+            raise InputError(f"{label}: goal_weights must lie in 0..1")
+        object.__setattr__(self, "goal_weights", float(w) if w.ndim == 0 else w)
+        if np.any(w > 0.0) and a is None:
+            raise InputError(
+                f"{label}: goal_weights > 0 need an animation to pull towards; give the body an "
+                f"animation or set goal_weights = 0")
+        for key in ("goal_stiffness", "goal_damping"):
+            object.__setattr__(self, key, in_range(key, getattr(self, key), 0.0, 1.0, label))
+        if not isinstance(self.inherit_velocity, (bool, np.bool_)):
+            raise InputError(f"{label}: inherit_velocity = {self.inherit_velocity!r} must be true or false")
+
+    @property
+    def uses_goals(self) -> bool:
+        """Whether any vertex is pulled towards the animation."""
+        return self.animation is not None and bool(np.any(np.asarray(self.goal_weights) > 0.0))
+
+    def start_matrix(self, frame_start: float) -> np.ndarray:
+        """Local → world at the start frame: the matrix animation's there, else ``matrix_world``."""
+        a = self.animation
+        if a is not None and a.matrix_world is not None:
+            return a.matrix(frame_start)
+        return self.matrix_world
 
     def world_vertices(self) -> np.ndarray:
         """(V, 3) vertices in world space."""
@@ -210,9 +280,11 @@ class ColliderSpec:
     matrix_world: np.ndarray = field(default_factory=lambda: np.eye(4))
     static_friction: float = 0.5
     dynamic_friction: float = 0.4
+    animation: Any = None
     source: str = ""
 
     def __post_init__(self) -> None:
+        from .animation import Animation
         from .validate import non_negative
 
         if not isinstance(self.name, str) or not self.name.strip():
@@ -226,9 +298,24 @@ class ColliderSpec:
         object.__setattr__(self, "matrix_world", _check_matrix(label, self.matrix_world))
         object.__setattr__(self, "static_friction", non_negative("static_friction", self.static_friction, where=label))
         object.__setattr__(self, "dynamic_friction", non_negative("dynamic_friction", self.dynamic_friction, where=label))
+        a = self.animation
+        if a is not None:
+            if not isinstance(a, Animation):
+                raise InputError(f"{label}: animation must be an Animation, got {type(a).__name__}")
+            if a.vertex_count is not None and a.vertex_count != v.shape[0]:
+                raise InputError(
+                    f"{label}: the animation moves {a.vertex_count} vertices but the mesh has "
+                    f"{v.shape[0]}; export the animation from the same mesh")
 
     def world_vertices(self) -> np.ndarray:
         return transform_points(self.matrix_world, self.vertices)
+
+    def world_vertices_at(self, frame: float) -> np.ndarray:
+        """(V, 3) world vertices at scene ``frame`` (the animation's, else the still mesh's)."""
+        a = self.animation
+        if a is None:
+            return self.world_vertices()
+        return a.points(frame, self.vertices)
 
 
 @dataclass(frozen=True, eq=False)
@@ -321,16 +408,19 @@ class Scene:
             add(self.frame_end)
         add(self.skinning)
         for b in self.bodies:
-            add((b.name, b.velocity, b.angular_velocity, b.material, b.generator))
-            for arr in (b.vertices, b.faces, b.matrix_world, b.pin_vertices):
+            add((b.name, b.velocity, b.angular_velocity, b.material, b.generator,
+                 b.goal_stiffness, b.goal_damping, b.inherit_velocity))
+            anim = b.animation
+            for arr in (b.vertices, b.faces, b.matrix_world, b.pin_vertices,
+                        np.asarray(b.goal_weights), *(_animation_arrays(anim))):
                 h.update(b"none" if arr is None else np.ascontiguousarray(arr).tobytes())
             if b.graph is not None:
                 for name in ("x", "q", "radii", "m", "nbr_ptr", "nbr_idx", "body", "normal"):
                     h.update(np.ascontiguousarray(getattr(b.graph, name)).tobytes())
         for c in self.colliders:
             add((c.name, c.static_friction, c.dynamic_friction))
-            for arr in (c.vertices, c.faces, c.matrix_world):
-                h.update(np.ascontiguousarray(arr).tobytes())
+            for arr in (c.vertices, c.faces, c.matrix_world, *(_animation_arrays(c.animation))):
+                h.update(b"none" if arr is None else np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()
 
     @classmethod
@@ -349,13 +439,21 @@ class Scene:
         return scene_from_dict(data, path)
 
 
+def _animation_arrays(animation: Any) -> tuple[Any, ...]:
+    if animation is None:
+        return (None,)
+    return (animation.frames, animation.matrix_world, animation.vertices)
+
+
 # --------------------------------------------------------------------------- TOML → specs
 _TOP_KEYS = ("solver", "ground", "skinning", "body", "collider")
 _FRAME_KEYS = ("frames", "frame_start", "frame_end")
 _TRANSFORM_KEYS = ("location", "rotation", "scale")
+_GOAL_KEYS = ("goal_weights", "goal_stiffness", "goal_damping", "inherit_velocity")
 _BODY_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "velocity", "angular_velocity", "pin_vertices",
-              "density", "friction", "generator")
-_COLLIDER_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "static_friction", "dynamic_friction", "friction")
+              "density", "friction", "generator", "animation", *_GOAL_KEYS)
+_COLLIDER_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "static_friction", "dynamic_friction", "friction",
+                  "animation")
 
 
 class _Where:
@@ -579,9 +677,60 @@ def _body(scene_path: Path, index: int, table: Any, names: set[str]):
             generator=generator,
             pin_vertices=pins,
             source=f"{scene_path} [body {index}]",
+            **_animation_fields(where, scene_path, table, mesh.vertices.shape[0]),
         )
     except OPDError as exc:
         raise InputError(f"{where}: {exc}") from None
+
+
+def _animation(where: _Where, scene_path: Path, table: Mapping[str, Any]):
+    """The table's ``animation = "FILE.npz"`` (relative to the scene file), or None."""
+    from .animation import Animation
+
+    if "animation" not in table:
+        return None
+    raw = table["animation"]
+    if not isinstance(raw, str) or not raw.strip():
+        raise where.error("animation", f"= {raw!r} must be the path of an .npz file")
+    try:
+        anim = Animation.load(scene_path.parent / raw, where=str(where))
+    except OPDError as exc:
+        raise where.error("animation", f"= {raw!r}: {exc}") from None
+    moved = [k for k in _TRANSFORM_KEYS if k in table]
+    if anim.matrix_world is not None and moved:
+        raise where.error(
+            "animation", f"holds matrix_world, which places the object at every frame, and "
+            f"{', '.join(moved)} place it too; remove {', '.join(moved)}")
+    return anim
+
+
+def _animation_fields(where: _Where, scene_path: Path, table: Mapping[str, Any],
+                      vertex_count: int) -> dict[str, Any]:
+    """animation, goal_weights (a number or a .npy of shape (V,)), goal_stiffness,
+    goal_damping and inherit_velocity of a [[body]]."""
+    out: dict[str, Any] = {"animation": _animation(where, scene_path, table)}
+    if "goal_weights" in table:
+        raw = table["goal_weights"]
+        if isinstance(raw, str):
+            path = scene_path.parent / raw
+            try:
+                weights = np.load(path, allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise where.error("goal_weights", f"= {raw!r} is not a readable .npy file ({exc})") from None
+            if weights.shape != (vertex_count,):
+                raise where.error("goal_weights", f"= {raw!r} has shape {weights.shape}; it needs "
+                                  f"one weight per vertex ({vertex_count},)")
+            out["goal_weights"] = weights
+        else:
+            out["goal_weights"] = _number(where, "goal_weights", raw)
+    for key in ("goal_stiffness", "goal_damping"):
+        if key in table:
+            out[key] = _number(where, key, table[key])
+    if "inherit_velocity" in table:
+        if not isinstance(table["inherit_velocity"], bool):
+            raise where.error("inherit_velocity", f"= {table['inherit_velocity']!r} must be true or false")
+        out["inherit_velocity"] = table["inherit_velocity"]
+    return out
 
 
 def _collider(scene_path: Path, index: int, table: Any) -> ColliderSpec:
@@ -605,6 +754,7 @@ def _collider(scene_path: Path, index: int, table: Any) -> ColliderSpec:
         return ColliderSpec(
             name=name, vertices=mesh.vertices, faces=mesh.faces, matrix_world=_transform(where, table),
             source=f"{scene_path} [collider {index}]", **kwargs,
+            animation=_animation(where, scene_path, table),
         )
     except OPDError as exc:
         raise InputError(f"{where}: {exc}") from None

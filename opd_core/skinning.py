@@ -25,6 +25,8 @@ coordinates in the same pass.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,9 +117,22 @@ def particle_transforms(x, q, rest_x, rest_q, rot, trans, dq):
         dq[j, 7] = 0.5 * (tx * vy - ty * vx + tz * w)
 
 
+@kernel
+def _above_floors(floors, ax, ay, az):
+    """The point a lifted out of every floor plane (P, 4) = (n, height) it is below."""
+    for f in range(floors.shape[0]):
+        d = floors[f, 0] * ax + floors[f, 1] * ay + floors[f, 2] * az - floors[f, 3]
+        if d < 0.0:
+            ax -= d * floors[f, 0]
+            ay -= d * floors[f, 1]
+            az -= d * floors[f, 2]
+    return ax, ay, az
+
+
 @parallel_kernel
-def skin_lbs_kernel(vertices, idx, w, rot, trans, to_local, out):
-    """Linear blend skinning: ``p' = L · Σ_k w_k (R_k p + t_k)``; L = ``to_local`` (4×4 affine)."""
+def skin_lbs_kernel(vertices, idx, w, rot, trans, floors, to_local, out):
+    """Linear blend skinning: ``p' = L · Σ_k w_k (R_k p + t_k)``; L = ``to_local`` (4×4 affine),
+    the world point first lifted out of the ``floors`` (:func:`skin_lbs`)."""
     nv = vertices.shape[0]
     nk = idx.shape[1]
     for v in prange(nv):
@@ -133,14 +148,16 @@ def skin_lbs_kernel(vertices, idx, w, rot, trans, to_local, out):
             ax += wk * (rot[j, 0, 0] * px + rot[j, 0, 1] * py + rot[j, 0, 2] * pz + trans[j, 0])
             ay += wk * (rot[j, 1, 0] * px + rot[j, 1, 1] * py + rot[j, 1, 2] * pz + trans[j, 1])
             az += wk * (rot[j, 2, 0] * px + rot[j, 2, 1] * py + rot[j, 2, 2] * pz + trans[j, 2])
+        ax, ay, az = _above_floors(floors, ax, ay, az)
         out[v, 0] = to_local[0, 0] * ax + to_local[0, 1] * ay + to_local[0, 2] * az + to_local[0, 3]
         out[v, 1] = to_local[1, 0] * ax + to_local[1, 1] * ay + to_local[1, 2] * az + to_local[1, 3]
         out[v, 2] = to_local[2, 0] * ax + to_local[2, 1] * ay + to_local[2, 2] * az + to_local[2, 3]
 
 
 @parallel_kernel
-def skin_dqs_kernel(vertices, idx, w, dq, to_local, out):
-    """Dual quaternion skinning (Kavan et al. 2007, eq. 4 with antipodality against influence 0)."""
+def skin_dqs_kernel(vertices, idx, w, dq, floors, to_local, out):
+    """Dual quaternion skinning (Kavan et al. 2007, eq. 4 with antipodality against influence 0),
+    then as :func:`skin_lbs_kernel`."""
     nv = vertices.shape[0]
     nk = idx.shape[1]
     for v in prange(nv):
@@ -192,6 +209,7 @@ def skin_dqs_kernel(vertices, idx, w, dq, to_local, out):
         ax = px + 2.0 * (b2 * cz - b3 * cy) + tx
         ay = py + 2.0 * (b3 * cx - b1 * cz) + ty
         az = pz + 2.0 * (b1 * cy - b2 * cx) + tz
+        ax, ay, az = _above_floors(floors, ax, ay, az)
         out[v, 0] = to_local[0, 0] * ax + to_local[0, 1] * ay + to_local[0, 2] * az + to_local[0, 3]
         out[v, 1] = to_local[1, 0] * ax + to_local[1, 1] * ay + to_local[1, 2] * az + to_local[1, 3]
         out[v, 2] = to_local[2, 0] * ax + to_local[2, 1] * ay + to_local[2, 2] * az + to_local[2, 3]
@@ -371,7 +389,43 @@ def _chunk_weights(verts, px, size, tree, cluster, body, kmax: int, falloff: flo
     return best_i, w
 
 
+@kernel
+def lift_whole_kernel(out, to_world, to_local, floors):
+    """Moves every vertex of ``out`` (local coordinates: ``to_world`` maps them to the world,
+    ``to_local`` back) by one world translation along each floor's normal that lifts the lowest
+    one onto it: a rigid body's mesh stays a rigid motion of itself."""
+    nv = out.shape[0]
+    for f in range(floors.shape[0]):
+        nx, ny, nz, height = floors[f, 0], floors[f, 1], floors[f, 2], floors[f, 3]
+        lowest = math.inf
+        for v in range(nv):
+            px, py, pz = out[v, 0], out[v, 1], out[v, 2]
+            wx = to_world[0, 0] * px + to_world[0, 1] * py + to_world[0, 2] * pz + to_world[0, 3]
+            wy = to_world[1, 0] * px + to_world[1, 1] * py + to_world[1, 2] * pz + to_world[1, 3]
+            wz = to_world[2, 0] * px + to_world[2, 1] * py + to_world[2, 2] * pz + to_world[2, 3]
+            lowest = min(lowest, nx * wx + ny * wy + nz * wz - height)
+        if not lowest < 0.0:
+            continue
+        sx, sy, sz = -lowest * nx, -lowest * ny, -lowest * nz
+        lx = to_local[0, 0] * sx + to_local[0, 1] * sy + to_local[0, 2] * sz
+        ly = to_local[1, 0] * sx + to_local[1, 1] * sy + to_local[1, 2] * sz
+        lz = to_local[2, 0] * sx + to_local[2, 1] * sy + to_local[2, 2] * sz
+        for v in range(nv):
+            out[v, 0] += lx
+            out[v, 1] += ly
+            out[v, 2] += lz
+
+
 # --------------------------------------------------------------------------- per frame
+def _floors(floors) -> np.ndarray:
+    if floors is None:
+        return np.zeros((0, 4))
+    arr = np.ascontiguousarray(floors, dtype=np.float64).reshape(-1, 4)
+    if not np.all(np.isfinite(arr)):
+        raise InputError("skinning: floors must be finite (nx, ny, nz, height) rows")
+    return arr
+
+
 def _prepare(weights: SkinningWeights, x: np.ndarray, q: np.ndarray, to_local, out):
     x = np.ascontiguousarray(x, dtype=np.float64)
     q = np.ascontiguousarray(q, dtype=np.float64)
@@ -402,6 +456,8 @@ def skin_lbs(
     *,
     to_local: np.ndarray | None = None,
     out: np.ndarray | None = None,
+    floors: np.ndarray | None = None,
+    whole: bool = False,
 ) -> np.ndarray:
     """Linear blend skinning of one frame.
 
@@ -414,13 +470,29 @@ def skin_lbs(
         Affine map applied to the result (e.g. the inverse of the object's world matrix).
     out : (V, 3) float64 or float32, optional
         Output buffer (reused across frames to avoid allocations).
+    floors : (P, 4), optional
+        Static planes (unit normal, height) the vertices are kept above: the ground the body
+        rests on. The particles' ellipsoids rest on it, but they touch the mesh's faces only at
+        points: between those the surface lies up to a dimple's depth outside them (a few
+        percent of a particle), and a vertex there would sink that far into the ground.
+    whole : bool
+        Lift the mesh as a whole, by one translation, instead of each vertex (a rigid body: its
+        mesh stays a rigid motion of itself).
 
     Returns
     -------
     (V, 3) vertex positions.
     """
     mat, out, rot, trans, _ = _prepare(weights, x, q, to_local, out)
-    skin_lbs_kernel(weights.rest_vertices, weights.indices, weights.weights, rot, trans, mat, out)
+    planes = _floors(floors)
+    skin_lbs_kernel(weights.rest_vertices, weights.indices, weights.weights, rot, trans,
+                    planes[:0] if whole else planes, mat, out)
+    return _lift_whole(out, mat, planes) if whole else out
+
+
+def _lift_whole(out: np.ndarray, to_local: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    if floors.shape[0]:
+        lift_whole_kernel(out, np.linalg.inv(to_local), to_local, floors)
     return out
 
 
@@ -431,11 +503,15 @@ def skin_dqs(
     *,
     to_local: np.ndarray | None = None,
     out: np.ndarray | None = None,
+    floors: np.ndarray | None = None,
+    whole: bool = False,
 ) -> np.ndarray:
     """Dual quaternion skinning of one frame (same arguments as :func:`skin_lbs`)."""
     mat, out, _, _, dq = _prepare(weights, x, q, to_local, out)
-    skin_dqs_kernel(weights.rest_vertices, weights.indices, weights.weights, dq, mat, out)
-    return out
+    planes = _floors(floors)
+    skin_dqs_kernel(weights.rest_vertices, weights.indices, weights.weights, dq,
+                    planes[:0] if whole else planes, mat, out)
+    return _lift_whole(out, mat, planes) if whole else out
 
 
 def skin(method: str, weights: SkinningWeights, x, q, **kwargs) -> np.ndarray:

@@ -48,6 +48,27 @@ def ellipsoid_moment(q, q_rest, radii, weight):
     return weight / 5.0 * quat_to_matrix_np(q) @ np.diag(radii**2) @ quat_to_matrix_np(q_rest).T
 
 
+def support_q(q, radii, n):
+    """Support distance of an ellipsoid straight from its orientation: |D Rᵀ n|."""
+    return float(np.linalg.norm(radii * (quat_to_matrix_np(q).T @ n)))
+
+
+def hold(level, normal, k, other, d):
+    """supports.hold_factor: how freely particle k moves along d against ``other``."""
+    from opd_core.solver.supports import FREE_COS, HELD_COS
+
+    if level is None or level[k] < 0:
+        return 1.0
+    if other >= 0 and 0 <= level[other] < level[k]:
+        return 1.0
+    c = -(normal[k] @ d)
+    if c >= HELD_COS:
+        return 0.0
+    if c > FREE_COS:
+        return (HELD_COS - c) / (HELD_COS - FREE_COS)
+    return 1.0
+
+
 def support(m, n):
     return float(np.sqrt(max(n @ m @ n, 0.0)))
 
@@ -139,10 +160,13 @@ class NaiveSolver:
         if contacts is not None:
             self.rigid_contacts(p, qp, *contacts)
             pairs = contacts[-1]
+            push = {}  # the opposite impulse on each soft partner, kept out of the ground
             for (i, row), imp in self._row_impulse.items():
                 j = pairs[i][row - 2][0]
                 if md.contact_w_s[j] > 0:
-                    p[j] -= md.contact_w_s[j] * imp  # the opposite impulse on the soft partner
+                    push[j] = push.get(j, np.zeros(3)) - md.contact_w_s[j] * imp
+            for j in sorted(push):
+                p[j] += self.keep_out(p, qp, j, push[j])
         for i in range(md.particle_count):
             if md.rigid_s[i]:
                 b = md.body_s[i]
@@ -192,14 +216,17 @@ class NaiveSolver:
     def rigid_contacts(self, p, qp, x, v, centre, quat, t0, q0, pre_v, pre_w, lam, pairs):
         """Jacobi passes of normal and static-friction corrections (rigid_contacts); between
         passes every rigid particle moves to its body's new pose."""
-        from opd_core.solver.stages.rigid import RIGID_POSITION_SWEEPS
+        from opd_core.solver.stages.rigid import (MAX_RIGID_POSITION_SWEEPS, RIGID_POSITION_SWEEPS,
+                                                  RIGID_SWEEP_TOLERANCE)
 
         md = self.model
+        tolerance = RIGID_SWEEP_TOLERANCE * float(md.bound_s.mean())
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * self.h
         # impulses each body took from its soft partners' rows in this iteration: the partner
         # counts as displaced by −w_j × that, and moves there afterwards (soft_partner_pushes)
         g_imp = self._row_impulse = {}
-        for _sweep in range(RIGID_POSITION_SWEEPS):
+        for sweep in range(MAX_RIGID_POSITION_SWEEPS):
+            deepest = 0.0  # before this pass's corrections; the passes go on while it is large
             for b in range(md.body_count):
                 if not md.body_unpinned_rigid[b]:
                     continue
@@ -215,7 +242,14 @@ class NaiveSolver:
                             old = pairs[i][row - 2][2] - nrm @ (x[i] - x[j])
                             if old > 0:
                                 pen -= (1.0 - self.self_relax) * old
+                        held = free = 1.0
                         if pen > 0:
+                            if j >= 0 and md.soft_s[j]:
+                                # what carries the partner (or the body's particle) holds it
+                                held = hold(self.levels_, self.normals_, j, -1, -nrm)
+                                free = hold(self.levels_, self.normals_, i, j, nrm)
+                                w_o = w_o * held
+                                self._row_held[(i, row)] = held
                             if j >= 0 and not md.soft_s[j] and md.body_unpinned_rigid[md.body_s[j]]:
                                 # the partner body's generalized inverse mass at the contact
                                 # point, with its rotation at the substep's start
@@ -224,24 +258,31 @@ class NaiveSolver:
                                 ro = (r + centre[b]) - (p[j] - rot_o @ md.rest_rel_s[j])
                                 k = np.cross(ro, nrm)
                                 w_o = 1.0 / md.body_mass[bo] + k @ (rot_o @ md.body_inv_inertia[bo] @ rot_o.T) @ k
-                            found.append((i, row, pen, r, nrm, w_o))
+                            found.append((i, row, pen, r, nrm, w_o, held, free))
+                            deepest = max(deepest, pen)
                 if not found:
                     continue
                 count = len(found)  # the body's mass split over its contacts
-                found = [(i, row, pen / (count * self._w(b, inv_i, r, nrm) + w_o), r, nrm)
-                         for i, row, pen, r, nrm, w_o in found]
-                impulse = sum(dl * nrm for _i, _row, dl, _r, nrm in found)
-                moment = sum(np.cross(r, dl * nrm) for _i, _row, dl, r, nrm in found)
-                soft = [(dl * nrm, r) for i, row, dl, r, nrm in found
-                        if row >= 2 and md.soft_s[pairs[i][row - 2][0]]]
+                solved = []
+                for i, row, pen, r, nrm, w_o, held, free in found:
+                    w_sum = free * count * self._w(b, inv_i, r, nrm) + w_o
+                    if w_sum == 0.0:
+                        continue  # both held: nothing moves
+                    solved.append((i, row, pen / w_sum, r, nrm, held, free))
+                impulse = sum((free * dl * nrm for _i, _row, dl, _r, nrm, _h, free in solved),
+                              np.zeros(3))
+                moment = sum((np.cross(r, free * dl * nrm) for _i, _row, dl, r, nrm, _h, free
+                              in solved), np.zeros(3))
+                soft = [(free * dl * nrm, r) for i, row, dl, r, nrm, held, free in solved
+                        if row >= 2 and md.soft_s[pairs[i][row - 2][0]] and held == 1.0]
                 if soft:
                     self._soft_push[b, :3] += sum(f for f, _r in soft) / md.body_mass[b]
                     self._soft_push[b, 3:] += inv_i @ sum(np.cross(r, f) for f, r in soft)
                 self._apply(b, centre, quat, impulse, moment, inv_i)
-                for i, row, dl, _r, nrm in found:
+                for i, row, dl, _r, nrm, held, _free in solved:
                     lam[i, row] += dl
                     if row >= 2 and md.soft_s[pairs[i][row - 2][0]]:
-                        g_imp[(i, row)] = g_imp.get((i, row), np.zeros(3)) + dl * nrm
+                        g_imp[(i, row)] = g_imp.get((i, row), np.zeros(3)) + held * dl * nrm
                 inv_i = self._inv_inertia(b, quat)
                 rot, rot0 = quat_to_matrix_np(quat[b]), quat_to_matrix_np(q0[b])
                 eligible = []
@@ -290,6 +331,8 @@ class NaiveSolver:
                         b = md.body_s[i]
                         p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                         qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
+            if sweep + 1 >= RIGID_POSITION_SWEEPS and not deepest > tolerance:
+                break
         if md.uses_inter_body:
             self._levels = self.levels(lam, pairs)
             self.shock_positions(p, qp, centre, quat, pairs)
@@ -305,7 +348,9 @@ class NaiveSolver:
                 if lam[i, 0] > 0:
                     lev[b] = 0
                 for c, (j, _n, _h) in enumerate(pairs[i] if pairs is not None else []):
-                    if lam[i, 2 + c] > 0 and not md.soft_s[j] and md.contact_w_s[j] == 0:
+                    static = not md.soft_s[j] and md.contact_w_s[j] == 0
+                    held = md.soft_s[j] and self._row_held.get((i, 2 + c), 1.0) < 1.0
+                    if lam[i, 2 + c] > 0 and (static or held):
                         lev[b] = 0
         changed = True
         while changed:
@@ -365,6 +410,65 @@ class NaiveSolver:
                     p[i] = centre[b] + quat_to_matrix_np(quat[b]) @ md.rest_rel_s[i]
                     qp[i] = quat_multiply_np(quat[b], md.q_rest_s[i])
 
+    def supports(self, p, qp, pairs):
+        """Levels of the stacks on the ground and their directions (supports.py)."""
+        from opd_core.solver.stages.pairs import TOUCH
+        from opd_core.solver.supports import HELD_COS, MAX_LEVELS
+
+        md = self.model
+        n = md.particle_count
+        if not md.uses_ground:
+            return None, None
+        touch = TOUCH * float(md.bound_s.mean())
+        gr = md.ground
+        nrm = np.asarray(gr.normal)
+        level = np.full(n, -1)
+        normal = np.zeros((n, 3))
+        for i in range(n):
+            if nrm @ p[i] - gr.height - support_q(qp[i], md.radii_s[i], nrm) <= touch:
+                level[i] = 0
+                normal[i] = nrm
+
+        def spread():  # a rigid body is carried as a whole
+            for b in range(md.body_count):
+                if not (md.body_unpinned_rigid[b] and md.uses_rigid_contacts):
+                    continue
+                idx = [i for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]) if level[i] >= 0]
+                if idx:
+                    best = min(idx, key=lambda i: (level[i], i))
+                    for i in range(md.body_ptr_s[b], md.body_ptr_s[b + 1]):
+                        level[i], normal[i] = level[best], normal[best]
+
+        spread()
+        for below in range(MAX_LEVELS - 1):
+            added = 0
+            for i in range(n):
+                if level[i] >= 0:
+                    continue
+                for j, nij, hs in pairs[i]:
+                    if level[j] != below:
+                        continue
+                    if nij @ (p[i] - p[j]) - hs <= touch and nij @ normal[j] >= HELD_COS:
+                        level[i], normal[i] = below + 1, normal[j]
+                        added += 1
+                        break
+            if added == 0:
+                break
+            spread()
+        return level, normal
+
+    def keep_out(self, p, qp, k, d):
+        """supports.keep_out on the ground: no deeper than the surface, or than it already was."""
+        md = self.model
+        if not md.uses_ground:
+            return d
+        gr = md.ground
+        nrm = np.asarray(gr.normal)
+        gap = nrm @ p[k] - gr.height - support_q(qp[k], md.radii_s[k], nrm)
+        dn = nrm @ d
+        allowed = -max(gap, 0.0)
+        return d + (allowed - dn) * nrm if dn < allowed else d
+
     def pair_velocities(self, x, v, v_pre, pairs, shapes, shapes_end, pushed):
         """Soft particles' pair push-out gives no speed (contacts.pair_velocities): the
         contacts that ``pushed`` in the solve and are still closed."""
@@ -394,14 +498,21 @@ class NaiveSolver:
                 vn = nrm @ (snap[i] - snap[j])
                 if vn > target:
                     kj = 1 if md.unpinned_rigid_s[j] else max(counts[j], 1)
-                    total += (target - vn) * wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j]) * nrm
+                    level, normal = self.levels_, self.normals_
+                    fi = hold(level, normal, i, j, -nrm)
+                    fj = hold(level, normal, j, i, nrm)
+                    denominator = max(counts[i], 1) * wi * fi + kj * md.contact_w_s[j] * fj
+                    if denominator == 0.0:
+                        continue
+                    total += (target - vn) * wi * fi / denominator * nrm
             v[i] = snap[i] + total
 
     def rigid_contact_velocities(self, x, v, omega, x0, v_pre, centre, quat, t0, pre_v, pre_w, lam, pairs):
         """Sequential impulses over all rigid bodies' contacts (Gauss–Seidel, body by body):
         restitution and Coulomb friction; a contact between two rigid bodies is listed once
         (by its lower particle) and gives both bodies equal and opposite impulses."""
-        from opd_core.solver.stages.rigid import RIGID_VELOCITY_SWEEPS
+        from opd_core.solver.stages.rigid import (MAX_RIGID_VELOCITY_SWEEPS, RIGID_VELOCITY_SWEEPS,
+                                                  VELOCITY_SWEEP_TOLERANCE)
 
         md, h = self.model, self.h
         rest_speed = 2.0 * np.linalg.norm(self.s.gravity) * h
@@ -414,10 +525,10 @@ class NaiveSolver:
                 for row, nrm, _level, w_o, j, mu_s, mu_k, e in self._rows(i, pairs, x):
                     closed = lam[i, row] > 0
                     bo = -1
-                    if j >= 0 and md.soft_s[j]:
+                    if j >= 0 and md.soft_s[j] and self._row_held.get((i, row), 1.0) == 1.0:
                         if closed:
                             touched.add(b)
-                        continue  # soft partners act through their push
+                        continue  # free soft partners act through their push
                     if j >= 0 and active[md.body_s[j]]:
                         bo = md.body_s[j]
                         mirror = [c for c, (k, _n, _h) in enumerate(pairs[j]) if k == i]
@@ -467,8 +578,10 @@ class NaiveSolver:
                     vel[bo] = vel[bo] - imp / md.body_mass[bo]
                     om[bo] = om[bo] - inv_i[bo] @ np.cross(ro, imp)
 
-            new = max(jn + (target - nrm @ rel()) / w(nrm), 0.0)
+            wn = w(nrm)
+            new = max(jn + (target - nrm @ rel()) / wn, 0.0)
             push((new - jn) * nrm)
+            change = abs(new - jn) * wn  # the relative velocity's change (the sweeps' stop)
             jn = new
             if mu_k > 0 or mu_s > 0:
                 vc = rel()
@@ -480,19 +593,26 @@ class NaiveSolver:
                 if np.linalg.norm(want) > mu_s * jn:
                     want = want * (mu_k * jn / np.linalg.norm(want))
                 push(want - jt)
+                change = max(change, float(np.linalg.norm(want - jt)) * wn)
                 jt = want
             acc[(i, row)] = (jn, jt)
+            return change
 
-        for _sweep in range(RIGID_VELOCITY_SWEEPS):
+        tolerance = VELOCITY_SWEEP_TOLERANCE * rest_speed
+        for sweep in range(MAX_RIGID_VELOCITY_SWEEPS):
+            change = 0.0
             for entry in listed:
-                solve(*entry)
+                change = max(change, solve(*entry))
+            if sweep + 1 >= RIGID_VELOCITY_SWEEPS and not change > tolerance:
+                break
         # shock propagation: level by level from the ground up, the lower side held
         from opd_core.solver.stages.rigid import SHOCK_SWEEPS
 
         lev = self._levels if md.uses_inter_body else None
         top = int(lev.max()) if lev is not None and len(lev) else 0
         for level in range(top + 1 if top > 0 else 0):
-            for _sweep in range(SHOCK_SWEEPS):
+            for sweep in range(MAX_RIGID_VELOCITY_SWEEPS):
+                change = 0.0
                 for entry in listed:
                     b, bo = entry[0], entry[1]
                     if lev[b] < 0:
@@ -509,7 +629,9 @@ class NaiveSolver:
                         frozen = 2
                     else:
                         continue
-                    solve(*entry, frozen=frozen)
+                    change = max(change, solve(*entry, frozen=frozen))
+                if sweep + 1 >= SHOCK_SWEEPS and not change > tolerance:
+                    break
         for b in touched:
             sl = slice(md.body_ptr_s[b], md.body_ptr_s[b + 1])
             v[sl] = vel[b] + np.cross(om[b], x[sl] - centre[b])
@@ -568,6 +690,7 @@ class NaiveSolver:
         g = np.asarray(s.gravity)
         p, qp = x.copy(), q.copy()
         x0, t0 = x.copy(), centre.copy()
+        self.levels_ = self.normals_ = None  # supports: none until the pair passes find them
         # each particle's shape a substep ago, exp(−ωh)·q: old overlaps are measured with it
         shapes_prev = [shape_matrix(quat_multiply_np(quat_exp(-omega[i], h), q[i]), md.radii_s[i])
                        for i in range(n)]
@@ -620,6 +743,7 @@ class NaiveSolver:
                               for b in range(md.body_count)])
             lam_c = np.zeros((n, 2 + self.s.contact_capacity))
             self._soft_push = np.zeros((md.body_count, 6))
+            self._row_held = {}  # (i, row) → how freely a soft partner moved (rows.held)
             contacts = (x, v, centre, quat, t0, q0, pre_v, pre_w, lam_c, pairs)
         lam = np.zeros((n, 3))
         pushed = set()  # pair contacts (i, j) that pushed in the solve (the velocity pass's)
@@ -668,12 +792,12 @@ class NaiveSolver:
                 for i in range(n):
                     if md.inv_m_s[i] == 0.0 or md.unpinned_rigid_s[i]:
                         continue
-                    d = nrm @ p[i] - gr.height - support(shapes[i], nrm)
+                    d = nrm @ p[i] - gr.height - support_q(qp[i], md.radii_s[i], nrm)
                     if d >= 0:
                         continue
                     pen = -d
                     push = pen
-                    old = gr.height + support(shapes_prev[i], nrm) - nrm @ x[i]
+                    old = gr.height + support(shapes[i], nrm) - nrm @ x[i]
                     if md.soft_s[i] and old > 0:  # an old penetration: only a part per substep
                         push = max(pen - (1.0 - self.self_relax) * old, 0.0)
                     pushed_g[i] = max(pushed_g[i], push)
@@ -693,6 +817,8 @@ class NaiveSolver:
             if md.uses_pairs:
                 from opd_core.solver.stages.pairs import CONTACT_PASSES
 
+                self.levels_, self.normals_ = self.supports(p, qp, pairs)
+                level, normal = self.levels_, self.normals_
                 for pass_ in range(CONTACT_PASSES):  # Jacobi passes, applied in between
                     add = np.zeros((n, 3))
 
@@ -714,7 +840,12 @@ class NaiveSolver:
                                 continue
                             pen = -cval
                             kj = 1 if md.unpinned_rigid_s[j] else max(counts[j], 1)
-                            weight = wi / (max(counts[i], 1) * wi + kj * md.contact_w_s[j])
+                            fi = hold(level, normal, i, j, nrm)
+                            fj = hold(level, normal, j, i, -nrm)
+                            denominator = max(counts[i], 1) * wi * fi + kj * md.contact_w_s[j] * fj
+                            if denominator == 0.0:
+                                continue
+                            weight = wi * fi / denominator
                             # overlap at the substep's start, with the shapes of a substep ago
                             old = support(shapes_prev[i], nrm) + support(shapes_prev[j], nrm) - nrm @ (x[i] - x[j])
                             push = max(pen - (1.0 - self.self_relax) * old, 0.0) if old > 0 else pen
@@ -736,7 +867,7 @@ class NaiveSolver:
                             add[i] += weight * corr
                     for i in range(n):
                         if md.soft_s[i]:
-                            p[i] += add[i]
+                            p[i] += self.keep_out(p, qp, i, add[i])
                         elif pass_ == 0:  # a pinned body's particles do not move until its fit
                             dp[i] += add[i]
             if md.uses_rigid:

@@ -189,6 +189,38 @@ def test_kernels_match_naive_reference(weights, graph, method):
     np.testing.assert_allclose(out32, ref, atol=1e-6)
 
 
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_floors_lift_each_vertex_or_the_whole_mesh(weights, graph, method):
+    """Each vertex below a floor moves onto it along its normal, the others stay; ``whole``
+    moves every vertex by the one translation that puts the lowest on it (in local coordinates
+    through ``to_local``)."""
+    rng = np.random.default_rng(3)
+    x = graph.x + rng.normal(scale=0.02, size=graph.x.shape)
+    q = graph.q
+    m = np.eye(4)
+    m[:3, :3] = quat_to_matrix_np(random_rotation(5)) * 2.0
+    m[:3, 3] = [1.0, -2.0, 0.5]
+    to_local = np.linalg.inv(m)
+    world = skin(method, weights, x, q)
+    normal = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+    height = float(np.median(world @ normal))  # half the vertices are below it
+    floors = np.array([[*normal, height]])
+    below = world @ normal < height
+    want = world + np.maximum(height - world @ normal, 0.0)[:, None] * normal
+    got = skin(method, weights, x, q, floors=floors, to_local=to_local) @ m[:3, :3].T + m[:3, 3]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert below.sum() > 3 and np.all(got @ normal >= height - 1e-12)
+    whole = skin(method, weights, x, q, floors=floors, to_local=to_local, whole=True)
+    whole = whole @ m[:3, :3].T + m[:3, 3]
+    shift = (height - (world @ normal).min()) * normal
+    np.testing.assert_allclose(whole, world + shift, rtol=0, atol=1e-12)
+    floating = np.array([[*normal, (world @ normal).min() - 1.0]])  # nothing below: unchanged
+    np.testing.assert_allclose(skin(method, weights, x, q, floors=floating, whole=True), world,
+                               rtol=0, atol=0)
+    with pytest.raises(InputError, match="floors"):
+        skin(method, weights, x, q, floors=np.array([[0.0, 0.0, np.nan, 0.0]]))
+
+
 def test_frame_shape_is_checked(weights, graph):
     with pytest.raises(InputError, match="particles"):
         skin_lbs(weights, graph.x[:-1], graph.q[:-1])

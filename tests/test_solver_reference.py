@@ -75,6 +75,13 @@ def _scenes():
             [Material(stiffness=0.2), Material(stiffness=1.0, static_friction=0.4, dynamic_friction=0.3),
              Material(stiffness=1.0, bounce=0.3)],
             Ground(static_friction=0.5, dynamic_friction=0.4), None),
+        # a heavy rigid box on a light soft sheet on the ground: the ground holds the sheet
+        # against the box's push (supports.hold_factor; rows.held < 1 below)
+        "holds: heavy rigid on soft sheet": (
+            [G.jittered(G.box(3, 3, 1, 0.1, (0.0, 0.0, 0.045), density=10.0), seed=3),
+             G.jittered(G.box(2, 2, 2, 0.1, (0.05, 0.05, 0.135), density=10000.0), seed=4)],
+            [Material(stiffness=0.2, static_friction=0.5, dynamic_friction=0.4), Material(stiffness=1.0)],
+            Ground(static_friction=0.5, dynamic_friction=0.4), None),
     }
 
 
@@ -101,5 +108,9 @@ def test_numba_step_matches_numpy_reference(name):
             got_s = model.to_solver_order(got)
             scale = max(1.0, float(np.abs(want).max()))
             assert np.abs(got_s - want).max() < tol * scale, name
+    held = [float(rows.held.min()) for stage in sim.stages for rows in vars(stage).values()
+            if hasattr(rows, "held")]
+    if name.startswith("holds"):
+        assert min(held) < 0.5, "the scene must exercise the ground's hold on a soft partner"
     assert model.stages()["ground"] == (ground is not None)
     assert model.stages()["face_normals"] == name.startswith("face normals")

@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..filenames import unique_file_names
 from ..pc2 import Pc2Writer
 from ..skinning import skin
+from ..solver.colliders import build_triangle_grid, keep_points_out, triangle_corners
 
 WORK_DIR = ".opd_bake"
 PARTICLES_NPZ = "particles.npz"
@@ -110,6 +111,13 @@ class BakeOutputs:
                                          for key in ("x", "q", "frames"))
         self._streams = [self._x, self._q, self._stats]
         self._vertices = [np.empty((b.vertices.shape[0], 3)) for b in scene.bodies]
+        self._rigid = [b.material.rigid for b in scene.bodies]  # lifted as a whole
+        # how far a skinned vertex may lie past its particles' ellipsoids (collider push-out)
+        self._reach = 2.0 * prepared.model.max_radius
+        # the skinned meshes are kept above the ground (skinning.skin_lbs: floors)
+        g = scene.ground
+        self._floors = (np.zeros((0, 4)) if g is None
+                        else np.array([[*g.normal, g.height]], dtype=np.float64))
 
     def write_frame(self, state, stats: dict[str, Any], started: float) -> float:
         """Skin ``state`` into every body's PC2 and append its particles and ``stats`` (one JSON
@@ -119,10 +127,22 @@ class BakeOutputs:
         x = np.ascontiguousarray(state.x, dtype=np.float64)
         q = np.ascontiguousarray(state.q, dtype=np.float64)
         prepared, offsets = self.prepared, self.offsets
+        frame = prepared.scene.frame_start + self.frames_done
+        grid = self._collider_grid(frame)
         for k, writer in enumerate(self.writers):
             a, b = offsets[k], offsets[k + 1]
-            skin(self.method, prepared.weights[k], x[a:b], q[a:b], to_local=prepared.to_local[k],
-                 out=self._vertices[k])
+            to_local = prepared.to_local_at(k, frame)
+            if grid is None or self._rigid[k]:
+                skin(self.method, prepared.weights[k], x[a:b], q[a:b], to_local=to_local,
+                     out=self._vertices[k], floors=self._floors, whole=self._rigid[k])
+            else:
+                # a soft body's mesh kept out of the colliders too, in world space
+                world = skin(self.method, prepared.weights[k], x[a:b], q[a:b],
+                             floors=self._floors)
+                sides = x[a:b][prepared.weights[k].indices[:, 0]]
+                keep_points_out(world, sides, self._reach, grid)
+                np.matmul(world, to_local[:3, :3].T, out=self._vertices[k])
+                self._vertices[k] += to_local[:3, 3]
             writer.write_frame(self._vertices[k])
         self._x.write(x.tobytes())
         self._q.write(q.tobytes())
@@ -132,6 +152,19 @@ class BakeOutputs:
         self._stats.write((json.dumps(jsonable(stats), sort_keys=True) + "\n").encode())
         self.frames_done += 1
         return seconds
+
+    def _collider_grid(self, frame: int):
+        """The colliders' triangle grid at scene ``frame`` (None without colliders)."""
+        model = self.prepared.model
+        if not model.uses_colliders:
+            return None
+        if not model.uses_moving_colliders:
+            return model.collider_grid
+        t = (frame - self.prepared.scene.frame_start) / self.prepared.scene.solver.fps
+        tris = triangle_corners(model.colliders, [c.vertices if c.motion is None else c.motion(t)
+                                                  for c in model.colliders])
+        return build_triangle_grid(model.colliders, 0.0, tris=tris,
+                                   cell=1.0 / model.collider_grid.inv_cell)
 
     def checkpoint(self, fingerprint: str, state) -> None:
         """Commit a checkpoint: ``state`` after the frames written so far, and every stream's

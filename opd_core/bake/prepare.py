@@ -31,7 +31,11 @@ class Prepared:
     weights : list[SkinningWeights]
         Per body: each vertex's particles and weights (rest pose, world space).
     to_local : list[ndarray]
-        Per body: the (4, 4) inverse of its ``matrix_world`` (PC2 frames are object-local).
+        Per body: the (4, 4) inverse of its ``matrix_world`` (PC2 frames are object-local);
+        :meth:`to_local_at` gives it per frame (a keyframed body's cache is in the local space
+        of every frame's matrix, so the object's own animation is not applied twice).
+    tracks : list[ParticleTrack or None]
+        Per body: where its animation puts its particles (:mod:`opd_core.tracks`), or None.
     model : Model
         The solver model (pins from the bodies' pin vertices, colliders in world space).
     warnings : list[str]
@@ -44,6 +48,7 @@ class Prepared:
     weights: list[SkinningWeights]
     to_local: list[np.ndarray]
     model: Any
+    tracks: list[Any] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     generate_s: float = 0.0
     weights_s: float = 0.0
@@ -52,16 +57,27 @@ class Prepared:
     def graphs(self) -> list[ParticleGraph]:
         return [body.graph for body in self.scene.bodies]
 
-    def rest_state(self):
-        """The initial :class:`~opd_core.solver.State`: rest pose, the bodies' velocities."""
-        from ..solver import State
+    def to_local_at(self, k: int, frame: float) -> np.ndarray:
+        """World → body k's local coordinates at scene ``frame`` (4, 4)."""
+        anim = self.scene.bodies[k].animation
+        if anim is None or anim.matrix_world is None:
+            return self.to_local[k]
+        return np.linalg.inv(anim.matrix(frame))
 
-        bodies = self.scene.bodies
-        return State.rest(
-            self.model,
-            velocity=np.array([b.velocity for b in bodies], dtype=np.float64),
-            angular_velocity=np.array([b.angular_velocity for b in bodies], dtype=np.float64),
-        )
+    def rest_state(self):
+        """The initial :class:`~opd_core.solver.State`: rest pose, the bodies' velocities (and
+        the motion their animation has at the start frame, where they inherit it)."""
+        from ..solver import State
+        from ..tracks import start_motion
+
+        lin = np.array([b.velocity for b in self.scene.bodies], dtype=np.float64).reshape(-1, 3)
+        ang = np.array([b.angular_velocity for b in self.scene.bodies], dtype=np.float64).reshape(-1, 3)
+        for k, (body, track) in enumerate(zip(self.scene.bodies, self.tracks)):
+            if track is not None and body.inherit_velocity:
+                v, w = start_motion(track, body.graph.m)
+                lin[k] += v
+                ang[k] += w
+        return State.rest(self.model, velocity=lin, angular_velocity=ang)
 
 
 def prepare(
@@ -82,6 +98,9 @@ def prepare(
     t0 = time.perf_counter()
     bodies, found = [], []
     for k, body in enumerate(scene.bodies):
+        start = body.start_matrix(scene.frame_start)
+        if start is not body.matrix_world:  # a keyframed body starts where its animation is
+            body = dataclasses.replace(body, matrix_world=start)
         graph = _graph_for_body(body, work, k, reuse_graphs, log)
         bodies.append(body if body.graph is graph else dataclasses.replace(body, graph=graph))
         found += [f"{body.name}: {w}" for w in graph.meta.get("warnings", [])]
@@ -97,18 +116,49 @@ def prepare(
                                           influences=sk.influences, falloff=sk.falloff)
                for body in scene.bodies]
     to_local = [np.linalg.inv(body.matrix_world) for body in scene.bodies]
+    tracks = body_tracks(scene)
     weights_s = time.perf_counter() - t0
-    return Prepared(scene, weights, to_local, build_model(scene, weights), found, generate_s,
-                    weights_s)
+    return Prepared(scene, weights, to_local, build_model(scene, weights, tracks), tracks, found,
+                    generate_s, weights_s)
 
 
-def build_model(scene: Scene, weights: list[SkinningWeights]):
+def body_tracks(scene: Scene) -> list[Any]:
+    """Per body of a scene whose bodies carry their graphs: its :class:`~opd_core.tracks.ParticleTrack`,
+    or None without an animation."""
+    from ..tracks import ParticleTrack
+
+    fps = scene.solver.fps
+    return [None if b.animation is None else
+            ParticleTrack(b.animation, b.graph.x, b.graph.radii.max(axis=1), b.world_vertices(),
+                          scene.frame_start, fps)
+            for b in scene.bodies]
+
+
+def build_model(scene: Scene, weights: list[SkinningWeights], tracks: list[Any] | None = None):
     """The solver :class:`~opd_core.solver.Model` of a scene whose bodies carry their graphs."""
     from ..solver import Model
 
+    tracks = body_tracks(scene) if tracks is None else tracks
     return Model.build([b.graph for b in scene.bodies], [b.material for b in scene.bodies],
-                       scene.solver, ground=scene.ground, pins=_pins(scene, weights),
-                       colliders=_colliders(scene))
+                       scene.solver, ground=scene.ground, pins=_pins(scene, weights, tracks),
+                       colliders=_colliders(scene), goals=_goals(scene, tracks))
+
+
+def _goals(scene: Scene, tracks: list[Any]) -> dict[int, Any] | None:
+    """Per body pulled towards its animation: its :class:`~opd_core.solver.Goal`."""
+    from ..solver import Goal
+    from ..tracks import particle_values
+
+    goals = {}
+    for k, (body, track) in enumerate(zip(scene.bodies, tracks)):
+        if track is None or not body.uses_goals:
+            continue
+        w = np.asarray(body.goal_weights, dtype=np.float64)
+        g = body.graph
+        weights = (np.full(g.particle_count, float(w)) if w.ndim == 0 else
+                   particle_values(w, g.x, g.radii.max(axis=1), body.world_vertices()))
+        goals[k] = Goal(np.clip(weights, 0.0, 1.0), track, body.goal_stiffness, body.goal_damping)
+    return goals or None
 
 
 def _graph_for_body(body, work: Path | None, index: int, reuse: bool, log) -> ParticleGraph:
@@ -129,19 +179,35 @@ def _graph_for_body(body, work: Path | None, index: int, reuse: bool, log) -> Pa
     return graph
 
 
-def _pins(scene: Scene, weights: list[SkinningWeights]) -> dict[int, np.ndarray] | None:
-    """Per body: the particles nearest to its pinned vertices (their first skinning influence)."""
-    pins = {}
+def _pins(scene: Scene, weights: list[SkinningWeights], tracks: list[Any]) -> dict[int, Any] | None:
+    """Per body: the particles nearest to its pinned vertices (their first skinning influence),
+    following the body's animation when it has one."""
+    from ..solver import Pin
+
+    pins: dict[int, Any] = {}
     for k, body in enumerate(scene.bodies):
         if body.pin_vertices is not None and body.pin_vertices.size:
-            pins[k] = np.unique(weights[k].indices[body.pin_vertices, 0])
+            idx = np.unique(weights[k].indices[body.pin_vertices, 0])
+            track = tracks[k]
+            pins[k] = idx if track is None else Pin(idx, lambda t, tr=track, i=idx: tr(t)[i])
     return pins or None
 
 
 def _colliders(scene: Scene) -> list[Any] | None:
     """The scene's colliders moved to world space (the solver takes any object with
-    ``vertices``, ``faces`` and the two friction coefficients)."""
+    ``vertices``, ``faces`` and the two friction coefficients); animated ones as
+    :class:`~opd_core.solver.Collider` with their ``motion``."""
     if not scene.colliders:
         return None
-    return [dataclasses.replace(c, vertices=c.world_vertices(), matrix_world=np.eye(4))
-            for c in scene.colliders]
+    from ..solver import Collider
+
+    start, fps = float(scene.frame_start), float(scene.solver.fps)
+    out: list[Any] = []
+    for c in scene.colliders:
+        if c.animation is None:
+            out.append(dataclasses.replace(c, vertices=c.world_vertices(), matrix_world=np.eye(4)))
+            continue
+        # keyframed or deforming: the triangles move with the animation, linear between frames
+        motion = (lambda t, spec=c: spec.world_vertices_at(start + t * fps))
+        out.append(Collider(motion(0.0), c.faces, c.static_friction, c.dynamic_friction, motion))
+    return out

@@ -28,6 +28,8 @@ Public API (the bake driver, the add-on, the benchmarks and the tests use only t
   ``model.object_offsets`` (K+1,), ``model.object_of_particle`` (N,), ``model.body_of_particle``
   (N,) in input order; ``model.stages()`` says which features it uses. Pins: ``{k: indices}``,
   ``{k: (indices, target)}`` or ``{k: Pin(indices, target)}`` with ``target(t) -> (P, 3)``.
+  Goals: ``goals={k: Goal(weights, target, stiffness, damping)}``, ``target(t) -> (n_k, 3)``:
+  particles pulled towards an animation (:mod:`.goal_springs`).
 - :class:`State` ``x, v, q, omega`` (N,3)/(N,3)/(N,4)/(N,3) float64 in input order (object k's
   particles in its graph's order), ``time``; ``State.rest(model, velocity, angular_velocity)``,
   ``copy()``, ``save(path)``, ``State.load(path)``.
@@ -98,9 +100,9 @@ reductions use fixed chunks summed in order.
 from __future__ import annotations
 
 from .colliders import Collider
-from .model import Model, Pin
+from .model import Goal, Model, Pin
 from .settings import Ground, Material, SolverSettings
 from .simulator import Simulator, StepStats
 from .state import State
 
-__all__ = ["Material", "Ground", "Collider", "SolverSettings", "Model", "Pin", "State", "Simulator", "StepStats"]
+__all__ = ["Material", "Ground", "Collider", "SolverSettings", "Model", "Pin", "Goal", "State", "Simulator", "StepStats"]

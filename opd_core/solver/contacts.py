@@ -49,7 +49,8 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
-from .linalg import support
+from .linalg import support, support_of
+from .supports import hold_factor, keep_out
 
 #: Fraction of an old overlap pushed out per ``SELF_RELAX_STEP`` of simulated time; a substep
 #: h pushes 1 − (1 − SELF_RELAX)^(h / SELF_RELAX_STEP), a rate, so the motion converges as the
@@ -65,7 +66,7 @@ def self_relax_per_substep(h: float) -> float:
 
 # ------------------------------------------------------------------ the ground
 @parallel_kernel
-def ground_contacts(p, x, dp, shape, shape_prev, props, ground, relax, depth, push):
+def ground_contacts(p, x, dp, qp, radii, shape, props, ground, relax, depth, push):
     """Push particles above the ground plane; soft ones in place, those of pinned rigid bodies
     into dp (for the fit); unpinned rigid ones meet it in :mod:`.rigid_contacts`. ``depth``
     gets each particle's penetration, ``push`` the normal correction applied (m)."""
@@ -82,8 +83,8 @@ def ground_contacts(p, x, dp, shape, shape_prev, props, ground, relax, depth, pu
         push[i] = 0.0
         if inv_m[i] == 0.0 or unpinned_rigid[i]:
             continue
-        depth[i], push[i] = plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height,
-                                       relax)
+        depth[i], push[i] = plane_push(p, x, dp, qp, radii, shape, soft, i, nx, ny, nz,
+                                       height, relax, 0.0, 0.0, 0.0)
 
 
 @parallel_kernel
@@ -112,7 +113,7 @@ def ground_restitution(v, v_pre, push, props, ground, rest_speed, shape0, shape1
             continue
         if plane_restitution(v, v_pre, i, nx, ny, nz, 0.5 * (bounce[i] + ground.bounce), rest_speed,
                              shape0, shape1, inv_h, 0.5 * (mu_s[i] + ground.mu_s),
-                             0.5 * (mu_k[i] + ground.mu_k)):
+                             0.5 * (mu_k[i] + ground.mu_k), 0.0, 0.0, 0.0):
             flag[i] = True
 
 
@@ -131,7 +132,7 @@ def ground_friction(p, x, dp, push, props, ground):
         if push[i] == 0.0:
             continue
         plane_friction(p, x, dp, soft, i, push[i], nx, ny, nz, 0.5 * (mu_s[i] + ground.mu_s),
-                       0.5 * (mu_k[i] + ground.mu_k))
+                       0.5 * (mu_k[i] + ground.mu_k), 0.0, 0.0, 0.0)
 
 
 # ------------------------------------------------------------------ one particle against one plane
@@ -145,26 +146,34 @@ def coulomb_cut(t, normal, ms, mk):
 
 
 @kernel
-def plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height, relax):
+def plane_push(p, x, dp, qp, radii, shape, soft, i, nx, ny, nz, height, relax, mx, my, mz):
     """Push particle i out of the plane {n·x = height} by its ellipsoid support distance; soft
     particles move in place, rigid ones into ``dp`` (for the fit). Returns (depth, push): the
-    penetration and the normal correction applied (both 0 if clear).
+    penetration and the normal correction applied (both 0 if clear). ``height`` is the plane's
+    at the substep's end; m = (mx, my, mz) its motion over the substep (0 on a still plane).
 
     A soft particle's motion into the plane this substep is stopped fully, but a penetration it
     already had at the substep's start x only by the fraction ``relax``: pushed out at once, a
     body that starts inside the ground (or is pressed in by another) passes the push-out on to
-    its whole shape as a jump of penetration / h. That old penetration is measured with the
-    particle's orientation of a substep ago (``shape_prev``, the one its last push-out used):
-    what the particle's turning has pressed into the plane since is the motion of its contact
-    point, pushed out at once (see the module docstring). The push, not the depth, is the
-    contact's normal impulse × h / m, so it is what friction is limited by."""
-    sup = support(shape, i, nx, ny, nz)
+    its whole shape as a jump of penetration / h. The push, not the depth, is the contact's
+    normal impulse × h / m, so it is what friction is limited by.
+
+    The penetration is that of the ellipsoid as the iteration has it now (position p,
+    orientation ``qp``, which the shape matching turns), the old one that of the substep's
+    start (x with its orientation then, ``shape``: what the last push-out left): what the
+    particle's turning presses into the plane during the substep is the motion of its contact
+    point, pushed out at once. (With the substep's start orientation for both, a particle
+    turning on the ground ended each substep a little inside it — more the longer the
+    substep — and the next substep took that for an old penetration.)"""
+    sup = support_of(qp, radii, i, nx, ny, nz)
     d = nx * p[i, 0] + ny * p[i, 1] + nz * p[i, 2] - height - sup
     if d >= 0.0:
         return 0.0, 0.0
     pen = -d
     if soft[i]:
-        old = height + support(shape_prev, i, nx, ny, nz) - (nx * x[i, 0] + ny * x[i, 1] + nz * x[i, 2])
+        # the overlap at the start, against the plane where it was then (height − n·m)
+        old = height + support(shape, i, nx, ny, nz) - (nx * (x[i, 0] + mx) + ny * (x[i, 1] + my)
+                                                         + nz * (x[i, 2] + mz))
         push = pen
         if old > 0.0:  # the residual (1 − relax)·old is the substep's target: idempotent
             push = max(pen - (1.0 - relax) * old, 0.0)
@@ -179,33 +188,35 @@ def plane_push(p, x, dp, shape, shape_prev, soft, i, nx, ny, nz, height, relax):
 
 
 @kernel
-def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, shape0, shape1, inv_h, ms, mk):
+def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, shape0, shape1, inv_h, ms, mk,
+                      ux, uy, uz):
     """Set particle i's normal velocity to −e × its approach speed before the solve (0 below
     ``rest_speed``) plus the rate its support along n grew this substep (from ``shape0`` to
     ``shape1``, × ``inv_h`` = 1/h; a shrinking support adds nothing); returns False (and changes
-    nothing) when it was not approaching.
+    nothing) when it was not approaching. Velocities are relative to the plane's, u (0 for a
+    still plane): a moving collider throws what it hits.
 
     The normal speed dv this adds is an impulse of the contact like the position solve's push,
     so Coulomb friction goes with it: the tangential velocity stops if below ms·dv, else drops
     by mk·dv. Without it the friction of an impact would depend on where in its substep the
     contact began: the push-out (and its friction) covers only the motion past the plane, and the rest
     of the approach speed would be removed here, frictionless."""
-    vpre = nx * v_pre[i, 0] + ny * v_pre[i, 1] + nz * v_pre[i, 2]
+    vpre = nx * (v_pre[i, 0] - ux) + ny * (v_pre[i, 1] - uy) + nz * (v_pre[i, 2] - uz)
     if not vpre < 0.0:
         return False
     if -vpre <= rest_speed:
         e = 0.0
     rise = max(support(shape1, i, nx, ny, nz) - support(shape0, i, nx, ny, nz), 0.0) * inv_h
-    vn = nx * v[i, 0] + ny * v[i, 1] + nz * v[i, 2]
+    vn = nx * (v[i, 0] - ux) + ny * (v[i, 1] - uy) + nz * (v[i, 2] - uz)
     dv = -e * vpre + rise - vn
     v[i, 0] += dv * nx
     v[i, 1] += dv * ny
     v[i, 2] += dv * nz
     if dv > 0.0 and (ms > 0.0 or mk > 0.0):
         vn += dv
-        tx = v[i, 0] - vn * nx
-        ty = v[i, 1] - vn * ny
-        tz = v[i, 2] - vn * nz
+        tx = v[i, 0] - ux - vn * nx
+        ty = v[i, 1] - uy - vn * ny
+        tz = v[i, 2] - uz - vn * nz
         t = math.sqrt(tx * tx + ty * ty + tz * tz)
         if t > 0.0:
             f = coulomb_cut(t, dv, ms, mk)
@@ -216,13 +227,14 @@ def plane_restitution(v, v_pre, i, nx, ny, nz, e, rest_speed, shape0, shape1, in
 
 
 @kernel
-def plane_friction(p, x, dp, soft, i, push, nx, ny, nz, ms, mk):
+def plane_friction(p, x, dp, soft, i, push, nx, ny, nz, ms, mk, mx, my, mz):
     """Position-level Coulomb friction of particle i pushed out by ``push`` along the plane's
-    normal n: the tangential motion this substep is undone if below ms·push (static), else cut by
-    mk·push."""
-    ddx = p[i, 0] - x[i, 0]
-    ddy = p[i, 1] - x[i, 1]
-    ddz = p[i, 2] - x[i, 2]
+    normal n: the tangential motion this substep relative to the plane's, m (0 for a still
+    plane), is undone if below ms·push (static: a box on a moving platform rides along), else
+    cut by mk·push."""
+    ddx = p[i, 0] - x[i, 0] - mx
+    ddy = p[i, 1] - x[i, 1] - my
+    ddz = p[i, 2] - x[i, 2] - mz
     if not soft[i]:
         ddx += dp[i, 0]
         ddy += dp[i, 1]
@@ -295,8 +307,8 @@ def _closed(pos, i, c, j, pairs, props, tolerance, seen, only_seen):
 
 
 @parallel_kernel
-def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, rest_threshold, use_friction,
-                  relax, first, fresh, depth):
+def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, supports, rest_threshold,
+                  use_friction, relax, first, fresh, depth):
     """One Jacobi pass: the contact (and friction) correction of each particle from all its
     contacts, into ``out`` (the driver applies it and repeats: a particle wedged between
     several others, or a fast one against a wall of pinned particles, needs a few passes to
@@ -327,6 +339,11 @@ def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, rest_thresh
     particle's contacts with them (the body's pass moves both sides by equal and opposite
     impulses); other partners of theirs (a pinned body's particles) still take their own share
     here, with the body counted as one contact.
+
+    A particle that a static surface carries, directly or through a stack of others
+    (``supports``, :mod:`.supports`), is held against a partner that pushes it towards its
+    support: its inverse mass is scaled by :func:`.supports.hold_factor` (both sides of the pair
+    use the same); :func:`apply_pair_corrections` keeps the pushes out of the surfaces.
     """
     cand_j = pairs.j
     cand_n = pairs.n
@@ -366,7 +383,13 @@ def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, rest_thresh
             pen = -C
             if first:
                 depth[i] = max(depth[i], pen)
-            weight = wi / (max(counts[i], 1) * wi + _partner_count(j, counts, unpinned_rigid) * contact_w[j])
+            fi = hold_factor(supports, i, j, nx, ny, nz)
+            fj = hold_factor(supports, j, i, -nx, -ny, -nz)
+            denominator = (max(counts[i], 1) * wi * fi
+                           + _partner_count(j, counts, unpinned_rigid) * contact_w[j] * fj)
+            if denominator == 0.0:  # both held (between two surfaces): nothing moves
+                continue
+            weight = wi * fi / denominator
             # resolve the substep's approach fully and an overlap already there at x only by
             # the fraction relax: the residual (1 − relax)·old is the substep's target
             # (old with the shapes of a substep ago, as on the ground: see plane_push)
@@ -385,9 +408,9 @@ def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, rest_thresh
             # (an old overlap that the shape matching is already opening faster than relax
             # gets no push: it is not the push-out's speed, so the velocity pass leaves it)
             seen[i, c] = max(seen[i, c], push)
-            sx += weight * push * nx
-            sy += weight * push * ny
-            sz += weight * push * nz
+            cx = weight * push * nx
+            cy = weight * push * ny
+            cz = weight * push * nz
             if use_friction and body_s[i] != body_s[j]:
                 tx = ux - un * nx
                 ty = uy - un * ny
@@ -397,29 +420,36 @@ def pair_contacts(p, x, out, pairs, props, counts, seen, shape_prev, rest_thresh
                     ms = 0.5 * (mu_s[i] + mu_s[j])
                     mk = 0.5 * (mu_k[i] + mu_k[j])
                     f = coulomb_cut(t, normal, ms, mk)
-                    sx -= weight * f * tx
-                    sy -= weight * f * ty
-                    sz -= weight * f * tz
+                    cx -= weight * f * tx
+                    cy -= weight * f * ty
+                    cz -= weight * f * tz
+            sx += cx
+            sy += cy
+            sz += cz
         out[i, 0] = sx
         out[i, 1] = sy
         out[i, 2] = sz
 
 
 @parallel_kernel
-def apply_pair_corrections(p, dp, out, soft, first):
-    """A pass of :func:`pair_contacts`: soft particles move by it; the others (a pinned
-    body's, which do not move until the body fit) add the ``first`` pass's to their contact
-    corrections ``dp`` (the later passes see the same penetration again)."""
+def apply_pair_corrections(p, dp, out, soft, first, ground, planes, qp, radii):
+    """A pass of :func:`pair_contacts`: soft particles move by it, but not into a static
+    surface (:func:`.supports.keep_out`); the others (a pinned body's, which do not move until the body
+    fit) add the ``first`` pass's to their contact corrections ``dp`` (the later passes see the
+    same penetration again)."""
     for i in prange(p.shape[0]):
-        for k in range(3):
-            if soft[i]:
-                p[i, k] += out[i, k]
-            elif first:
+        if soft[i]:
+            dx, dy, dz = keep_out(ground, planes, qp, radii, p, i, out[i, 0], out[i, 1], out[i, 2])
+            p[i, 0] += dx
+            p[i, 1] += dy
+            p[i, 2] += dz
+        elif first:
+            for k in range(3):
                 dp[i, k] += out[i, k]
 
 
 @parallel_kernel
-def pair_velocities(x, v_pre, v_snap, pairs, props, counts, seen, shape0, shape1, inv_h,
+def pair_velocities(x, v_pre, v_snap, pairs, props, counts, seen, shape0, shape1, supports, inv_h,
                     rest_speed, tolerance, out):
     """Velocity pass of the pair contacts of particles (not those of unpinned rigid bodies):
     the position solve's push-out gives no speed.
@@ -475,8 +505,14 @@ def pair_velocities(x, v_pre, v_snap, pairs, props, counts, seen, shape0, shape1
             vn = (nx * (v_snap[i, 0] - v_snap[j, 0]) + ny * (v_snap[i, 1] - v_snap[j, 1])
                   + nz * (v_snap[i, 2] - v_snap[j, 2]))
             if vn > target:
-                d = (target - vn) * wi / (max(counts[i], 1) * wi
-                                          + _partner_count(j, counts, unpinned_rigid) * contact_w[j])
+                # a cut moves i along −n and j along +n (their surfaces hold them as there)
+                fi = hold_factor(supports, i, j, -nx, -ny, -nz)
+                fj = hold_factor(supports, j, i, nx, ny, nz)
+                denominator = (max(counts[i], 1) * wi * fi
+                               + _partner_count(j, counts, unpinned_rigid) * contact_w[j] * fj)
+                if denominator == 0.0:
+                    continue
+                d = (target - vn) * wi * fi / denominator
                 sx += d * nx
                 sy += d * ny
                 sz += d * nz

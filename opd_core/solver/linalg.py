@@ -136,6 +136,17 @@ def shape_matrix(qw, qx, qy, qz, ra, rb, rc):
 
 
 @kernel
+def support_of(q, radii, i, nx, ny, nz):
+    """Support distance of particle i's ellipsoid (orientation q[i], semi-axes radii[i]) along
+    the unit normal n: |D Rᵀ n|, straight from the orientation (no shape matrix)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_mat(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+    a = radii[i, 0] * (r00 * nx + r10 * ny + r20 * nz)
+    b = radii[i, 1] * (r01 * nx + r11 * ny + r21 * nz)
+    c = radii[i, 2] * (r02 * nx + r12 * ny + r22 * nz)
+    return math.sqrt(a * a + b * b + c * c)
+
+
+@kernel
 def support(m, i, nx, ny, nz):
     """√(nᵀ M n) for the packed symmetric matrix row ``m[i]`` (6 entries)."""
     v = (

@@ -40,6 +40,48 @@ class Pin:
     target: Callable[[float], Any] | None = None
 
 
+@dataclass(frozen=True)
+class Goal:
+    """Goals of one object: each particle pulled towards ``target(t)``, where the animation
+    puts it (:mod:`opd_core.goals`).
+
+    ``weights`` (n,) in 0..1, one per particle of the object's graph (0 = free), or one number
+    for all; ``stiffness`` in 0..1 means what a material's does (the same look at any
+    substeps, iterations and object size); the spring of a particle has stiffness weight ×
+    ``stiffness``, so weight 1 with stiffness 1 follows the target exactly. ``damping`` in
+    0..1 removes that part of the velocity relative to the target per reference step (as a
+    material's damping does). ``target`` maps the simulated time t (s, :attr:`State.time`) to
+    an (n, 3) array of world positions.
+    """
+
+    weights: Any
+    target: Callable[[float], Any]
+    stiffness: float = 0.5
+    damping: float = 0.0
+
+
+def _as_goals(goals: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[int, Goal]:
+    from ..validate import in_range
+
+    out: dict[int, Goal] = {}
+    for k, goal in (goals or {}).items():
+        where = f"goals of object {k}"
+        if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < len(counts):
+            raise InputError(f"goals: object index {k!r} is not one of 0..{len(counts) - 1}")
+        if not isinstance(goal, Goal) or not callable(goal.target):
+            raise InputError(f"{where}: give a Goal(weights, target, stiffness, damping)")
+        w = np.array(goal.weights, dtype=np.float64).reshape(-1)
+        if w.size == 1:
+            w = np.full(counts[int(k)], float(w[0]))
+        if w.shape != (counts[int(k)],) or not np.all((w >= 0.0) & (w <= 1.0)):
+            raise InputError(
+                f"{where}: weights must be {counts[int(k)]} numbers in 0..1 (one per particle)")
+        stiffness = in_range("goal_stiffness", goal.stiffness, 0.0, 1.0, where)
+        damping = in_range("goal_damping", goal.damping, 0.0, 1.0, where)
+        out[int(k)] = Goal(w, goal.target, stiffness, damping)
+    return out
+
+
 def _morton(x: np.ndarray) -> np.ndarray:
     """63-bit Morton codes of points (21 bits per axis over their bounding box)."""
     lo = x.min(axis=0)
@@ -88,12 +130,14 @@ class Model:
         ground: Ground | None = None,
         pins: Mapping[int, Any] | None = None,
         colliders: Sequence[Any] | None = None,
+        goals: Mapping[int, Goal] | None = None,
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
         ``pins``: {object index: indices | (indices, target) | :class:`Pin`}. ``colliders``:
         static world-space meshes (:class:`~.colliders.Collider`, or objects with ``vertices``,
         ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
+        ``goals``: {object index: :class:`Goal`} (particles pulled towards an animation).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -128,6 +172,7 @@ class Model:
         self.particle_count = n
         self.object_count = len(graphs)
         self.pins = _as_pins(pins, counts)
+        self.goals = _as_goals(goals, counts)
 
         # ---- input-order concatenation, global body ids
         body_in = []
@@ -264,12 +309,30 @@ class Model:
         self.uses_damping = bool(np.any((self.body_damping[soft_bodies] > 0.0)
                                         | (self.body_stiffness[soft_bodies] > 0.0)))
         self.uses_pins = bool(pinned.any())
+        # ---- goals: (object, solver indices of its particles in graph order, Goal)
+        goal_w = np.zeros(n)
+        goal_stiffness = np.zeros(n)
+        goal_damping = np.zeros(n)
+        self.goal_groups: list[tuple[int, np.ndarray, Goal]] = []
+        for k, goal in self.goals.items():
+            s_idx = inv[np.arange(counts[k]) + self.object_offsets[k]]
+            goal_w[s_idx] = goal.weights
+            goal_stiffness[s_idx] = goal.stiffness
+            goal_damping[s_idx] = goal.damping
+            self.goal_groups.append((k, s_idx, goal))
+        goal_w[pinned] = 0.0  # a pin follows its own target
+        self.goal_w_s = goal_w
+        self.goal_stiffness_s = goal_w * goal_stiffness  # the spring's: weight × stiffness
+        self.goal_damping_s = np.where(goal_w > 0.0, goal_damping, 0.0)
+        self.uses_goals = bool(np.any(self.goal_stiffness_s > 0.0)
+                               or np.any(self.goal_damping_s > 0.0))
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
         self.max_radius = float(radii.max())
         self.bound_s = radii.max(axis=1)
         # ---- static mesh colliders: triangles binned once in a grid of the particles' size
         self.colliders = colliders
         self.uses_colliders = bool(colliders)
+        self.uses_moving_colliders = any(c.motion is not None for c in colliders)
         self.collider_grid = None
         col_mus = 0.0
         if self.uses_colliders:
@@ -321,6 +384,7 @@ class Model:
             "friction": self.uses_friction,
             "damping": self.uses_damping,
             "pins": self.uses_pins,
+            "goals": self.uses_goals,
         }
 
     def to_solver_order(self, a: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ kernels compile once for both cases.
 ``SubstepStart``       positions, poses and velocities at the substep's start (rigid contacts)
 ``ContactRows``        the rigid contacts' per-row work space (λ, impulses, touching particles)
 ``VelocityRows``       the rigid velocity pass's work space
+``Supports``           what carries each particle: its level in a stack and its direction
 =====================  ===================================================================
 """
 
@@ -36,10 +37,11 @@ GroundPlane = namedtuple("GroundPlane", "use nx ny nz height mu_s mu_k bounce")
 GroundPlane.__doc__ = """The ground {x : n·x = height} (``use`` False: no ground), its Coulomb
 coefficients and restitution (a contact uses the mean of the ground's and the particle's)."""
 
-PlaneTable = namedtuple("PlaneTable", "plane mu")
+PlaneTable = namedtuple("PlaneTable", "plane mu motion")
 PlaneTable.__doc__ = """Collider plane of each particle this substep: ``plane`` (N, 4) = (n, height),
-height NaN where the particle has none; ``mu`` (N, 2) the collider's (static, dynamic)
-friction."""
+height NaN where the particle has none, at the substep's end; ``mu`` (N, 2) the collider's
+(static, dynamic) friction; ``motion`` (N, 3) the displacement over the substep of the collider
+point the particle touches (0 on a still collider: the surface's velocity × h)."""
 
 PairTable = namedtuple("PairTable", "j n h gap count")
 PairTable.__doc__ = """Pair-contact candidates of each particle (both sides of every pair): partner
@@ -61,19 +63,34 @@ SubstepStart.__doc__ = """The substep's start for the rigid contacts: particle p
 poses (B, 3) and (B, 4), and body velocities before the solve, linear (B, 3) and angular (B, 3),
 gravity included."""
 
-ContactRows = namedtuple("ContactRows", "lam scratch near near_count impulse soft_push depth")
+ContactRows = namedtuple("ContactRows", "lam scratch near near_count impulse soft_push depth body_depth held")
 ContactRows.__doc__ = """Work space of the rigid bodies' position passes, R rows per particle (row 0
 the ground, 1 its collider plane, 2.. its pair contacts): accumulated normal λ (N, R),
 ``scratch`` (N, R), the touching particles of each body in its own segment of ``near`` (N,)
 with ``near_count`` (B,), the impulse each body took from each soft row ``impulse`` (N, R, 3),
-the bodies' displacement from their soft partners ``soft_push`` (B, 6) and the deepest
-penetration of each particle ``depth`` (N,)."""
+the bodies' displacement from their soft partners ``soft_push`` (B, 6), the deepest
+penetration of each particle over the substep ``depth`` (N,) and of each body in the last
+pass ``body_depth`` (B,), and how freely each row's soft partner moved in the last pass
+``held`` (N, R): below 1 where a static surface held it, and the row then acts as a static
+contact in the velocity pass."""
 
-VelocityRows = namedtuple("VelocityRows", "active count impulses velocity touched levels")
+VelocityRows = namedtuple("VelocityRows", "active count impulses velocity touched levels surface")
 VelocityRows.__doc__ = """Work space of the rigid velocity pass: the closed contact rows of each body
 in its segment of ``active`` (N·R,) with ``count`` (B,), their accumulated impulses (N, R, 4) =
-(J_n, J_t), the body velocities (B, 6) = (V, Ω), whether a contact touched each body (B,) and
-each body's level in its stack (B,)."""
+(J_n, J_t), the body velocities (B, 6) = (V, Ω), whether a contact touched each body (B,),
+each body's level in its stack (B,) and the velocity (N, 3) of the collider point each particle
+touches (0 on still colliders)."""
+
+
+Supports = namedtuple("Supports", "level normal")
+Supports.__doc__ = """What carries each particle (:mod:`.supports`): ``level`` (N,) 0 touching a static
+surface, k + 1 resting on a particle of level k, −1 nothing; ``normal`` (N, 3) the direction
+its support pushes it (the surface's normal, inherited up a stack)."""
+
+
+def no_supports() -> "Supports":
+    """A :class:`Supports` of zero rows: nothing is carried (no static surfaces)."""
+    return Supports(np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
 
 
 def particle_props(model) -> ParticleProps:
@@ -99,7 +116,7 @@ def rigid_bodies(model) -> RigidBodies:
 
 def no_planes() -> PlaneTable:
     """A :class:`PlaneTable` of zero rows: no colliders."""
-    return PlaneTable(np.zeros((0, 4)), np.zeros((0, 2)))
+    return PlaneTable(np.zeros((0, 4)), np.zeros((0, 2)), np.zeros((0, 3)))
 
 
 def no_pairs() -> PairTable:

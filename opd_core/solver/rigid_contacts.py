@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 
 from ..jit import kernel, parallel_kernel, prange
+from .supports import hold_factor, keep_out
 from .linalg import quat_mul, quat_normalize, quat_to_mat, set_rigid_pose, support
 
 
@@ -210,6 +211,7 @@ def rigid_contact_candidates(x, v, shape, bodies, ground, planes, pairs, h, marg
     plane = planes.plane
     cand_count = pairs.count
     lam = rows.lam
+    row_held = rows.held
     near = rows.near
     near_count = rows.near_count
     has_planes = plane.shape[0] > 0
@@ -232,12 +234,13 @@ def rigid_contact_candidates(x, v, shape, bodies, ground, planes, pairs, h, marg
                 count += 1
                 for k in range(table_rows(i, pairs)):
                     lam[i, k] = 0.0
+                    row_held[i, k] = 1.0
         near_count[b] = count
 
 
 @parallel_kernel
 def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x, v, poses, rows,
-                        rest_speed, relax, first):
+                        supports, rest_speed, relax, first):
     """One Jacobi pass over the contacts of every active rigid body (module docstring): the
     ground, its collider planes and its pair contacts with other bodies. A pass computes every
     contact's correction from the same pose (the normal ones, then the static-friction ones),
@@ -260,10 +263,14 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
     pose, would not conserve it). Against a soft partner an
     overlap that was already there at the substep's start is pushed out by the fraction
     ``relax`` (as between particles, :func:`.contacts.pair_contacts`): the partner's velocity
-    comes from its positions.
+    comes from its positions. A soft partner that a static surface carries (``supports``) is
+    held against a push towards it, as between particles (:func:`.supports.hold_factor`), and
+    so is the body's particle against a soft partner pushing it towards what carries it.
 
     ``rows.lam`` (N, R) accumulates each contact's normal λ (kg·m) over the substep,
-    ``rows.depth`` the deepest penetration; ``rows.scratch`` (N, R) is work space; ``x`` holds
+    ``rows.depth`` the deepest penetration, ``rows.body_depth`` (B,) each body's deepest
+    penetration in this pass (before its correction: the driver repeats the passes until it is
+    small); ``rows.scratch`` (N, R) is work space; ``x`` holds
     the positions and ``v`` the velocities before the solve (gravity included), for telling
     impacts from resting contacts."""
     body_ptr = bodies.ptr
@@ -279,9 +286,12 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
     row_impulse = rows.impulse
     soft_push = rows.soft_push
     depth = rows.depth
+    body_depth = rows.body_depth
+    row_held = rows.held
     body_centre = poses.centre
     body_quat = poses.quat
     for b in prange(body_ptr.shape[0] - 1):
+        body_depth[b] = 0.0
         if not body_unpinned_rigid[b]:
             continue
         inv_mass = 1.0 / body_mass[b]
@@ -317,6 +327,7 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
                         pen -= (1.0 - relax) * old
                 if pen > 0.0:
                     depth[i] = max(depth[i], pen)
+                    body_depth[b] = max(body_depth[b], pen)
                     scratch[i, k] = pen
                     count += 1
         if count == 0:
@@ -337,22 +348,41 @@ def rigid_body_contacts(bodies, props, ground, planes, pairs, start, shape, p, x
                 rx = sx - body_centre[b, 0]
                 ry = sy - body_centre[b, 1]
                 rz = sz - body_centre[b, 2]
+                # how freely the soft partner and the body move in this contact: what carries
+                # them (.supports) may hold either against the other's push
+                held = 1.0
+                free = 1.0
                 if j >= 0 and not soft[j] and body_unpinned_rigid[body_s[j]]:
                     w_o = _partner_inverse_mass(j, body_s[j], start.quat, p, bodies, sx, sy, sz,
                                                 nx, ny, nz)
-                dl = pen / (count * generalized_inverse_mass(inv_mass, bodies.inv_inertia, b, rot,
-                                                              rx, ry, rz, nx, ny, nz) + w_o)
+                elif j >= 0 and soft[j]:
+                    held = hold_factor(supports, j, -1, -nx, -ny, -nz)
+                    free = hold_factor(supports, i, j, nx, ny, nz)
+                    w_o *= held
+                row_held[i, k] = held
+                w_b = free * count * generalized_inverse_mass(inv_mass, bodies.inv_inertia, b,
+                                                              rot, rx, ry, rz, nx, ny, nz)
+                if w_b + w_o == 0.0:
+                    scratch[i, k] = 0.0  # both held: nothing moves
+                    continue
+                dl = pen / (w_b + w_o)
                 scratch[i, k] = dl
                 lam[i, k] += dl
                 px, py, pz, mx, my, mz = _add_impulse(px, py, pz, mx, my, mz, rx, ry, rz,
-                                                      dl * nx, dl * ny, dl * nz)
+                                                      free * dl * nx, free * dl * ny,
+                                                      free * dl * nz)
                 if j >= 0 and soft[j]:
-                    row_impulse[i, k, 0] += dl * nx
-                    row_impulse[i, k, 1] += dl * ny
-                    row_impulse[i, k, 2] += dl * nz
-                    spx, spy, spz, smx, smy, smz = _add_impulse(spx, spy, spz, smx, smy, smz,
-                                                                rx, ry, rz, dl * nx, dl * ny,
-                                                                dl * nz)
+                    # the part of the impulse that moves the partner (what a static surface
+                    # holds moves the surface, not it); the body feels the partner's springs
+                    # through that push (it becomes velocity, rigid_body_velocities), and what
+                    # the surface holds is a push-out, which gives no speed
+                    row_impulse[i, k, 0] += held * dl * nx
+                    row_impulse[i, k, 1] += held * dl * ny
+                    row_impulse[i, k, 2] += held * dl * nz
+                    if held == 1.0:
+                        spx, spy, spz, smx, smy, smz = _add_impulse(
+                            spx, spy, spz, smx, smy, smz, rx, ry, rz, free * dl * nx,
+                            free * dl * ny, free * dl * nz)
         _record_push(soft_push, b, inv_mass, bodies.inv_inertia, rot, spx, spy, spz, smx, smy, smz,
                      1.0)
         _apply_body_correction(poses, inv_mass, bodies.inv_inertia, b, rot, px, py, pz, mx, my, mz,
@@ -419,7 +449,7 @@ def _friction_row(i, k, count, b, rot, inv_mass, bodies, props, ground, planes, 
     soft_row = j >= 0 and props.soft[j]
     ux, uy, uz, t, w, rx, ry, rz = _friction_slip(
         i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies, start, poses, shape, p, x, v,
-        rest_speed, rows.impulse)
+        rest_speed, rows.impulse, planes)
     held = t > 0.0 and (soft_row or t / (w + w_o) < ms * count * rows.lam[i, k])
     return held, soft_row, ms, mk, w_o, ux, uy, uz, t, w, rx, ry, rz
 
@@ -443,10 +473,12 @@ def _has_friction(i, k, b, ground, planes, pairs, props):
 
 
 @parallel_kernel
-def soft_partner_pushes(p, pairs, props, row_impulse):
+def soft_partner_pushes(p, qp, radii, pairs, props, row_impulse, ground, planes):
     """Moves every soft particle by −w_j × the impulses the rigid bodies took from their
     contacts with it in this iteration (:func:`rigid_body_contacts`): the opposite of what the
-    bodies got, so the pair conserves momentum."""
+    bodies got, so the pair conserves momentum — but for what a static surface the particle
+    touches holds, which ``row_impulse`` leaves out, and not into a static surface
+    (:func:`.supports.keep_out`)."""
     cand_j = pairs.j
     cand_count = pairs.count
     soft = props.soft
@@ -456,6 +488,9 @@ def soft_partner_pushes(p, pairs, props, row_impulse):
         if not soft[j] or contact_w[j] == 0.0:
             continue
         w = contact_w[j]
+        dx = 0.0
+        dy = 0.0
+        dz = 0.0
         for c in range(cand_count[j]):
             i = cand_j[j, c]
             if not unpinned_rigid[i]:
@@ -463,9 +498,13 @@ def soft_partner_pushes(p, pairs, props, row_impulse):
             k = mirror_row(pairs, i, j)
             if k < 0:
                 continue
-            p[j, 0] -= w * row_impulse[i, k, 0]
-            p[j, 1] -= w * row_impulse[i, k, 1]
-            p[j, 2] -= w * row_impulse[i, k, 2]
+            dx -= w * row_impulse[i, k, 0]
+            dy -= w * row_impulse[i, k, 1]
+            dz -= w * row_impulse[i, k, 2]
+        dx, dy, dz = keep_out(ground, planes, qp, radii, p, j, dx, dy, dz)
+        p[j, 0] += dx
+        p[j, 1] += dy
+        p[j, 2] += dz
 
 
 @kernel
@@ -489,13 +528,14 @@ def _record_push(soft_push, b, inv_mass, inv_i, rot, px, py, pz, lx, ly, lz, sca
 
 @kernel
 def _friction_slip(i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies, start, poses, shape,
-                   p, x, v, rest_speed, row_impulse):
+                   p, x, v, rest_speed, row_impulse, planes):
     """Tangential slip of contact i over the substep relative to the other side: direction u,
     length t (0 for an impact against a rigid side or a plane, whose friction is the velocity
     pass's), the body's generalized inverse mass along u and the lever arm. The slip of the
     body-fixed material point now at the support point s is s − (T₀ + R₀ Rᵀ r) (Müller et al.
     2020, eq. 27), less particle j's motion p − x for a pair (a soft partner's including the
-    impulses of this iteration it has still to take, −w_j × ``row_impulse``)."""
+    impulses of this iteration it has still to take, −w_j × ``row_impulse``), less the
+    collider point's motion for a plane (``planes.motion``: a box rides a moving platform)."""
     inv_i = bodies.inv_inertia
     t0 = start.centre
     q0 = start.quat
@@ -527,6 +567,11 @@ def _friction_slip(i, k, b, rot, inv_mass, nx, ny, nz, j, w_o, soft_row, bodies,
             dx += w_o * row_impulse[i, k, 0]
             dy += w_o * row_impulse[i, k, 1]
             dz += w_o * row_impulse[i, k, 2]
+    elif k == PLANE_ROW:
+        motion = planes.motion
+        dx -= motion[i, 0]
+        dy -= motion[i, 1]
+        dz -= motion[i, 2]
     dn = dx * nx + dy * ny + dz * nz
     tx, ty, tz = dx - dn * nx, dy - dn * ny, dz - dn * nz
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
@@ -569,6 +614,7 @@ def rigid_levels(bodies, props, pairs, rows, levels):
     contact_w = props.contact_w
     cand_j = pairs.j
     lam = rows.lam
+    row_held = rows.held
     near = rows.near
     near_count = rows.near_count
     nb = body_ptr.shape[0] - 1
@@ -585,7 +631,8 @@ def rigid_levels(bodies, props, pairs, rows, levels):
                     levels[b] = 0
                 else:
                     j = cand_j[i, k - PAIR_ROW]
-                    if not soft[j] and contact_w[j] == 0.0:
+                    # static: a pinned body's particle, or a soft one its surface holds
+                    if (not soft[j] and contact_w[j] == 0.0) or (soft[j] and row_held[i, k] < 1.0):
                         levels[b] = 0
     top = 0
     changed = True

@@ -16,7 +16,7 @@ import math
 
 from ..jit import kernel, parallel_kernel, prange
 from .linalg import quat_to_mat, set_rigid_velocity
-from .rigid_contacts import (PAIR_ROW, approach_velocity, contact_point, contact_row,
+from .rigid_contacts import (PAIR_ROW, PLANE_ROW, approach_velocity, contact_point, contact_row,
                              generalized_inverse_mass, inv_inertia_apply, mirror_row,
                              particle_centre, table_rows)
 
@@ -41,7 +41,9 @@ def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, 
     pump up a rigid box pressed between two soft ones.
 
     ``frozen`` = 1 holds body ``bo`` and 2 holds body b (the shock propagation of
-    :func:`rigid_body_velocities`): the other side alone takes the impulse."""
+    :func:`rigid_body_velocities`): the other side alone takes the impulse. Returns the change
+    of the contact's relative velocity this update made (m/s; the sweeps stop when it is
+    small everywhere)."""
     body_centre = poses.centre
     body_quat = poses.quat
     body_mass = bodies.mass
@@ -81,6 +83,12 @@ def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, 
         ay -= v_pre[j, 1]
         az -= v_pre[j, 2]
         ox, oy, oz = v[j, 0], v[j, 1], v[j, 2]
+    elif row == PLANE_ROW:  # a collider moves at its surface velocity (0 when still)
+        surface = vrows.surface
+        ox, oy, oz = surface[i, 0], surface[i, 1], surface[i, 2]
+        ax -= ox
+        ay -= oy
+        az -= oz
     un = ax * nx + ay * ny + az * nz
     target = 0.0
     if -un > rest_speed:
@@ -100,8 +108,9 @@ def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, 
         if bo >= 0 and fo > 0.0:
             _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
                                     -d * nx, -d * ny, -d * nz)
+    change = abs(d) * wn
     if not (mu_k > 0.0 or mu_s > 0.0):
-        return
+        return change
     vx, vy, vz = _body_point_velocity(vel, b, rx, ry, rz)
     if bo >= 0:
         ox, oy, oz = _body_point_velocity(vel, bo, orx, ory, orz)
@@ -138,6 +147,8 @@ def _velocity_contact(i, row, b, bo, j, nx, ny, nz, w_o, mu_s, mu_k, e, frozen, 
         if bo >= 0 and fo > 0.0:
             _apply_velocity_impulse(vel, bo, inv_mass_o, inv_i, rot_o, orx, ory, orz,
                                     -dx, -dy, -dz)
+        change = max(change, math.sqrt(dx * dx + dy * dy + dz * dz) * wn)
+    return change
 
 
 @kernel
@@ -164,7 +175,8 @@ def _apply_velocity_impulse(vel, b, inv_mass, inv_i, rot, rx, ry, rz, px, py, pz
 
 @kernel
 def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x, v, v_pre, poses,
-                          rows, vrows, inv_h, rest_speed, sweeps, shock_sweeps):
+                          rows, vrows, inv_h, rest_speed, sweeps, max_sweeps, tolerance,
+                          shock_sweeps):
     """Velocity pass of the rigid-body contacts (module docstring), all bodies together.
 
     The closed contacts (λ > 0 in the position passes) of every active rigid body are listed
@@ -172,11 +184,16 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
     contact between two active rigid bodies is listed once, by the side with the lower particle
     index, and exchanges equal and opposite impulses (each body solving its own side against
     the other's velocity, in parallel, would keep the relative velocity right but not the
-    momentum). Soft partners are not listed:
-    they act through their push. Bodies with a contact (``touched``) start from their velocity
-    before the solve plus their soft partners' push / h; then ``sweeps`` Gauss–Seidel passes
-    of sequential impulses over all listed contacts, body by body in index order, so the result
-    does not depend on the thread count. Then shock propagation (Guendelman et al. 2003), if
+    momentum). Soft partners are not listed: they act through their push — unless a static
+    surface held them in the position passes (``rows.held`` < 1): such a row is a contact with a
+    static particle. Bodies with a contact (``touched``) start from their velocity
+    before the solve plus their soft partners' push / h; then Gauss–Seidel passes of
+    sequential impulses over all listed contacts, body by body in index order, so the result
+    does not depend on the thread count: at least ``sweeps``, and more, up to ``max_sweeps``,
+    while a pass still changes some contact's relative velocity by more than ``tolerance``
+    (m/s) — friction up a stack converges slowly, and a fixed count let a stack of ten boxes
+    creep sideways by centimetres a second. The shock propagation's sweeps per level follow
+    the same rule with ``shock_sweeps`` at least. Then shock propagation (Guendelman et al. 2003), if
     ``levels`` (B,) has bodies stacked on others (see :func:`rigid_levels`): level by level
     from the ground up, ``shock_sweeps`` sweeps over the contacts of the bottom bodies with
     the ground, colliders and pinned bodies, then over those between a body and the ones below
@@ -191,6 +208,7 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
     soft = props.soft
     cand_j = pairs.j
     lam = rows.lam
+    row_held = rows.held
     near = rows.near
     near_count = rows.near_count
     soft_push = rows.soft_push
@@ -200,6 +218,7 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
     vel = vrows.velocity
     touched = vrows.touched
     levels = vrows.levels
+    surface = vrows.surface
     pre_v = start.velocity
     pre_w = start.spin
     width = lam.shape[1]  # rows per particle
@@ -207,6 +226,11 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
     for b in range(nb):
         touched[b] = False
         row_count[b] = 0
+    if planes.plane.shape[0] > 0:  # the colliders' surface velocities
+        motion = planes.motion
+        for i in range(motion.shape[0]):
+            for c in range(3):
+                surface[i, c] = motion[i, c] * inv_h
     for b in range(nb):
         if not body_unpinned_rigid[b]:
             continue
@@ -218,10 +242,10 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
                 closed = lam[i, k] > 0.0
                 if k >= PAIR_ROW:
                     j = cand_j[i, k - PAIR_ROW]
-                    if soft[j]:
+                    if soft[j] and row_held[i, k] == 1.0:
                         if closed:
                             touched[b] = True
-                        continue  # a soft partner acts through its push (see above)
+                        continue  # a free soft partner acts through its push (see above)
                     bo = body_s[j]
                     if bo == b:
                         continue
@@ -251,7 +275,8 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
             for k in range(3):
                 vel[b, k] = pre_v[b, k] + soft_push[b, k] * inv_h
                 vel[b, 3 + k] = pre_w[b, k] + soft_push[b, 3 + k] * inv_h
-    for _sweep in range(sweeps):
+    for sweep in range(max_sweeps):
+        change = 0.0
         for b in range(nb):
             base = body_ptr[b] * width
             for a in range(base, base + row_count[b]):
@@ -262,15 +287,19 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
                 w_o = 0.0  # a rigid partner's share is applied to it; a pinned one does not move
                 if j >= 0 and body_unpinned_rigid[body_s[j]]:
                     bo = body_s[j]
-                _velocity_contact(i, k, b, bo, j, nx, ny, nz, w_o, ms, mk, e, 0, bodies, start,
-                                  poses, shape, v_pre, v, vrows, rest_speed)
+                change = max(change, _velocity_contact(i, k, b, bo, j, nx, ny, nz, w_o, ms, mk, e,
+                                                       0, bodies, start, poses, shape, v_pre, v,
+                                                       vrows, rest_speed))
+        if sweep + 1 >= sweeps and not change > tolerance:
+            break
     top = 0
     for b in range(nb):
         top = max(top, levels[b])
     if top == 0:
         return
     for stage in range(top + 1):
-        for _sweep in range(shock_sweeps):
+        for sweep in range(max_sweeps):
+            change = 0.0
             for b in range(nb):
                 if levels[b] < 0:
                     continue
@@ -296,8 +325,11 @@ def rigid_body_velocities(bodies, props, ground, planes, pairs, start, shape, x,
                     else:
                         continue
                     found, nx, ny, nz, lev, w_o, j, ms, mk, e = contact_row(i, k, ground, planes, pairs, props, x, shape)
-                    _velocity_contact(i, k, b, bo, j, nx, ny, nz, 0.0, ms, mk, e, frozen, bodies,
-                                      start, poses, shape, v_pre, v, vrows, rest_speed)
+                    change = max(change, _velocity_contact(i, k, b, bo, j, nx, ny, nz, 0.0, ms, mk,
+                                                           e, frozen, bodies, start, poses,
+                                                           shape, v_pre, v, vrows, rest_speed))
+            if sweep + 1 >= shock_sweeps and not change > tolerance:
+                break
 
 
 @parallel_kernel

@@ -50,9 +50,23 @@ REFERENCE_LENGTH = 0.1
 GOAL_DAMPING_RATIO = 0.5
 
 
+#: Reference step of the goal springs (:class:`~.model.Goal`) for a body of radius of gyration
+#: ``REFERENCE_LENGTH``: goal stiffness s pulls with ω₀ = √(s/(1 − s)) / T_goal, T_goal ∝ √L
+#: like ``reference_step``. Ten times the material's, so that the range an artist uses shows
+#: (Blender's Soft Body goal): hanging from its goals at s = 0.5 a body of radius of gyration
+#: 0.1 m swings at ~5 Hz and sags g/ω₀² ≈ 1 cm; at s = 0.1 it swings at ~1.6 Hz, the lag and
+#: overshoot of a jiggle; at s = 0.99 at ~50 Hz, barely off its animation.
+GOAL_REFERENCE_STEP = 1.0 / 30.0
+
+
 def reference_step(length: float = REFERENCE_LENGTH) -> float:
     """The reference step T (s) of a body of radius of gyration ``length`` (m): ∝ √length."""
     return REFERENCE_STEP * math.sqrt(max(float(length), 1e-300) / REFERENCE_LENGTH)
+
+
+def goal_reference_step(length: float = REFERENCE_LENGTH) -> float:
+    """The goal springs' reference step (s) of a body of radius of gyration ``length`` (m)."""
+    return GOAL_REFERENCE_STEP * math.sqrt(max(float(length), 1e-300) / REFERENCE_LENGTH)
 
 
 def spring_omega(stiffness: float, step: float = REFERENCE_STEP) -> float:

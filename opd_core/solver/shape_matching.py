@@ -192,9 +192,9 @@ def gather_goals(p, qp, q_rest, x_rest, centre, rot, quat, rest_centre, nbr_ptr,
         qp[i, 1] = rx
         qp[i, 2] = ry
         qp[i, 3] = rz
-        if inv_m[i] == 0.0:
-            continue
         b = beta[i]
+        if inv_m[i] == 0.0 or b == math.inf:  # pinned, or stiffness 0: no spring at all
+            continue
         s = 1.0 / (1.0 + b)
         dx = (-cx - b * lam[i, 0]) * s
         dy = (-cy - b * lam[i, 1]) * s

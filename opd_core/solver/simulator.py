@@ -36,7 +36,7 @@ from . import integrate as I
 from .model import Model
 from .pair_search import PairSearch
 from .settings import SolverSettings
-from .stages import (Damping, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
+from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
                      RigidFit, RigidPoses, SoftShapeMatching)
 from .state import State
 from .workspace import Workspace
@@ -49,6 +49,7 @@ STAGES = (
     Pins,               # pinned particles to their targets
     PairSearch,         # pair-contact candidates: hash grid, Verlet lists, narrow phase
     SoftShapeMatching,  # clusters and whole-body fit → XPBD goals of soft particles
+    Goals,              # particles pulled towards the animation (goal springs)
     PlaneContacts,      # ground and mesh colliders: push-out, friction, restitution
     PairContacts,       # particle pairs: push-out, friction, no speed from push-outs
     RigidFit,           # rigid bodies: best rigid transform of their particles

@@ -14,6 +14,7 @@
 ``ground``          record     the ground plane (records.GroundPlane)
 ``planes``          record     each particle's collider plane of the substep (PlaneTable)
 ``pairs``           record     each particle's pair candidates of the substep (PairTable)
+``supports``        record     what carries each particle (Supports, :mod:`.supports`)
 ==================  =========  ========================================================
 
 Optional arrays have zero rows unless a stage asks for them
@@ -31,7 +32,7 @@ from ..jit import Launcher
 from ..quaternion import quat_conjugate_np
 from . import integrate as I
 from .contacts import self_relax_per_substep
-from .records import BodyPoses, ground_plane, no_pairs, no_planes, particle_props
+from .records import BodyPoses, ground_plane, no_pairs, no_planes, no_supports, particle_props
 from .shape_matching import body_orientations
 
 
@@ -53,15 +54,15 @@ class Workspace:
         self.x, self.v, self.q, self.omega = z((n, 3)), z((n, 3)), z((n, 4)), z((n, 3))
         self.p, self.qp = z((n, 3)), z((n, 4))
         self.dp = z((n, 3))
-        self.uses_shapes = "shape" in arrays or "turning_shapes" in arrays
+        self.uses_shapes = bool({"shape", "shape_prev", "shape_end"} & arrays)
         self.shape = z((n if self.uses_shapes else 0, 6))
-        # the shapes of a substep ago and at its end, for the contacts of particles that turn
-        # on their own (see contacts.plane_push); the same array where none does
-        self.uses_turning = "turning_shapes" in arrays
-        if self.uses_turning:
-            self.shape_prev, self.shape_end = z((n, 6)), z((n, 6))
-        else:
-            self.shape_prev = self.shape_end = self.shape
+        # the shapes of a substep ago (the old overlaps of pairs) and at its end (the rise of a
+        # turning particle's support in the velocity passes), for particles that turn on their
+        # own; the start's array where no stage asks for them
+        self.uses_prev = "shape_prev" in arrays
+        self.uses_end = "shape_end" in arrays
+        self.shape_prev = z((n, 6)) if self.uses_prev else self.shape
+        self.shape_end = z((n, 6)) if self.uses_end else self.shape
         self.uses_v_pre = "v_pre" in arrays
         self.v_pre = z((n if self.uses_v_pre else 0, 3))
         self.poses = BodyPoses(z((nb, 3)), z((nb, 4)))
@@ -70,6 +71,8 @@ class Workspace:
         self.ground = ground_plane(model.ground)
         self.planes = no_planes()
         self.pairs = no_pairs()
+        #: what carries each particle (.supports; the pair contacts stage fills it)
+        self.supports = no_supports()
         #: pair contacts a full table dropped in this step (the search adds to it)
         self.dropped_contacts = 0
         self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
@@ -104,7 +107,7 @@ class Workspace:
         radii = self.model.radii_s
         if self.uses_shapes:
             self.launch(I.shape_matrices, self.q, radii, self.shape)
-        if self.uses_turning:
+        if self.uses_prev:
             self.launch(I.previous_shape_matrices, self.q, self.omega, radii, self.h, self.shape_prev)
 
     def update_velocities(self) -> None:
@@ -113,5 +116,5 @@ class Workspace:
         if self.uses_v_pre:
             self.v_pre[:] = self.v
         self.launch(I.update_velocities, self.x, self.v, self.q, self.omega, self.p, self.qp, self.inv_h)
-        if self.uses_turning:
+        if self.uses_end:
             self.launch(I.shape_matrices, self.q, self.model.radii_s, self.shape_end)

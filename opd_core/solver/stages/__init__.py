@@ -2,6 +2,7 @@
 
 from .base import Stage
 from .damping import Damping
+from .goals import Goals
 from .pairs import PairContacts
 from .pins import Pins
 from .planes import PlaneContacts
@@ -9,5 +10,5 @@ from .prediction import Prediction
 from .rigid import RigidBodyContacts, RigidFit, RigidPoses
 from .soft import SoftShapeMatching
 
-__all__ = ["Stage", "Prediction", "Pins", "SoftShapeMatching", "PlaneContacts", "PairContacts",
+__all__ = ["Stage", "Prediction", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts", "PairContacts",
            "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping"]

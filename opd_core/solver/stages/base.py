@@ -37,7 +37,7 @@ class Stage:
     @staticmethod
     def workspace_arrays(model: Any, settings: Any) -> set[str]:
         """The optional workspace arrays the stage reads: "shape" (ellipsoid shape matrices at
-        the substep's start), "turning_shapes" (a substep ago and at its end: the stage's
+        the substep's start), "shape_prev" / "shape_end" (a substep ago / at its end: the stage's
         particles turn on their own), "v_pre" (velocities before the solve)."""
         return set()
 

@@ -39,7 +39,7 @@ class PlaneContacts(Stage):
     def workspace_arrays(model, settings) -> set[str]:
         arrays = {"shape", "v_pre"}
         if not model.unpinned_rigid_s.all():
-            arrays.add("turning_shapes")
+            arrays.add("shape_end")  # the old penetration is measured with ``shape``
         return arrays
 
     def __init__(self, model, settings, work) -> None:
@@ -49,6 +49,7 @@ class PlaneContacts(Stage):
         self.ground = model.uses_ground
         self.colliders = model.uses_colliders
         self.friction = model.uses_friction
+        self.moving = False
         # penetration and push-out of every particle in the last iteration; the largest push
         # over the substep's iterations ("seen": the velocity pass acts on the contacts that
         # pushed; with one iteration the same array)
@@ -61,20 +62,57 @@ class PlaneContacts(Stage):
             self.collider_seen = z(n) if many else self.collider_push
             self.collider_margin = COLLIDER_MARGIN * float(model.bound_s.mean())
             work.planes = CO.collider_plane_table(n)
+            self.grid = model.collider_grid
+            self.moving = model.uses_moving_colliders
+            # moving colliders: the triangles at the substep's end, their largest motion in
+            # it, and the frame the grid (binned over the whole frame's sweep) was built for
+            self.tris_end = np.zeros((0, 9))
+            self.reach_extra = 0.0
+            if self.moving:
+                self.tris_end = np.zeros_like(self.grid.tris)
+                self.cell = 1.0 / self.grid.inv_cell
+                self.grid_frame = None
         self.rest_flag = np.zeros(n, dtype=np.bool_)
         self.refit_sums = z((model.chunk_start.shape[0], 16))
         self.refit_motion = z((nb, 9))
 
     def label(self) -> str:
         kinds = [k for k, on in (("ground", self.ground), ("colliders", self.colliders),
+                                 ("moving", self.colliders and self.moving),
                                  ("friction", self.friction)) if on]
         return f"{self.name}({', '.join(kinds)})"
+
+    def _collider_triangles(self, t: float) -> np.ndarray:
+        """(T, 9) the colliders' triangles at simulated time t."""
+        colliders = self.model.colliders
+        return CO.triangle_corners(colliders, [c.vertices if c.motion is None else c.motion(t)
+                                               for c in colliders])
+
+    def _move_colliders(self, work) -> None:
+        """The moving colliders' triangles at the substep's start (into the grid) and end; the
+        grid rebuilt once per frame over the triangles' sweep of that frame."""
+        t0, t1 = work.time, work.time + work.h
+        fps = self.settings.fps
+        frame = int(np.floor(t0 * fps + 1e-9))
+        if frame != self.grid_frame:
+            self.grid = CO.build_triangle_grid(
+                self.model.colliders, 0.0, tris=self._collider_triangles(frame / fps),
+                swept_to=self._collider_triangles((frame + 1) / fps), cell=self.cell)
+            self.grid_frame = frame
+        self.grid.tris[:] = self._collider_triangles(t0)
+        CO.triangle_normals(self.grid.tris, out=self.grid.normals)
+        self.tris_end[:] = self._collider_triangles(t1)
+        step = (self.tris_end - self.grid.tris).reshape(-1, 3, 3)
+        self.reach_extra = float(np.sqrt((step * step).sum(axis=2).max())) if step.size else 0.0
 
     def prepare(self, work) -> None:
         model = self.model
         if self.colliders:
-            self.launch(CO.collider_planes, work.x, work.p, model.inv_m_s, model.bound_s, self.collider_margin,
-                               model.collider_grid, work.planes)
+            if self.moving:
+                self._move_colliders(work)
+            self.launch(CO.collider_planes, work.x, work.p, model.inv_m_s, model.bound_s,
+                        self.collider_margin + self.reach_extra, self.grid, self.tris_end,
+                        work.planes)
         if self.settings.iterations > 1:
             if self.ground:
                 self.ground_seen[:] = 0.0
@@ -83,17 +121,18 @@ class PlaneContacts(Stage):
 
     def project(self, work, iteration: int) -> None:
         p, x, dp, props = work.p, work.x, work.dp, work.props
+        radii = self.model.radii_s
         many = self.settings.iterations > 1
         if self.ground:
-            self.launch(C.ground_contacts, p, x, dp, work.shape, work.shape_prev, props, work.ground,
-                              work.relax, self.ground_depth, self.ground_push)
+            self.launch(C.ground_contacts, p, x, dp, work.qp, radii, work.shape, props,
+                        work.ground, work.relax, self.ground_depth, self.ground_push)
             if many:  # the velocity pass sees contacts of any iteration
                 np.maximum(self.ground_seen, self.ground_push, out=self.ground_seen)
             if self.friction:
                 self.launch(C.ground_friction, p, x, dp, self.ground_push, props, work.ground)
         if self.colliders:
-            self.launch(CO.collider_contacts, p, x, dp, work.shape, work.shape_prev, props, work.planes,
-                                 work.relax, self.collider_depth, self.collider_push)
+            self.launch(CO.collider_contacts, p, x, dp, work.qp, radii, work.shape, props,
+                        work.planes, work.relax, self.collider_depth, self.collider_push)
             if many:
                 np.maximum(self.collider_seen, self.collider_push, out=self.collider_seen)
             if self.friction:

@@ -25,15 +25,27 @@ from ..model import HEAVY
 from ..records import ContactRows, SubstepStart, VelocityRows, rigid_bodies
 from .base import Stage
 
-#: Jacobi passes over a rigid body's contacts per iteration (the rigid particles follow their
-#: bodies between passes).
+#: Jacobi passes over a rigid body's contacts per iteration, at least (the rigid particles follow
+#: their bodies between passes) ...
 RIGID_POSITION_SWEEPS = 4
+#: ... and at most: the passes go on while a body's deepest penetration before a pass is above
+#: ``RIGID_SWEEP_TOLERANCE`` × the mean particle bound. A pass removes only part of a
+#: penetration (about a quarter for a box resting on a face: the mass is split over its
+#: contacts, each with its own lever arm), so a fixed count let a body sink where the sinking
+#: per substep, g h², balanced what the passes removed: at one substep per frame (17 mm) a
+#: rigid bunny rested 7 mm deep.
+MAX_RIGID_POSITION_SWEEPS = 64
+RIGID_SWEEP_TOLERANCE = 0.01
 #: Sequential-impulse sweeps over the rigid bodies' contacts in the velocity pass (Gauss–Seidel
-#: over all bodies): a box resting on its face keeps 1e-10 m/s (8 let it creep), and a face
-#: landing flat shares its impact.
+#: over all bodies), at least: a box resting on its face keeps 1e-10 m/s (8 let it creep), and
+#: a face landing flat shares its impact ...
 RIGID_VELOCITY_SWEEPS = 16
+#: ... and at most, while a sweep still changes a contact's relative velocity by more than
+#: ``VELOCITY_SWEEP_TOLERANCE`` × the resting speed 2|g|h (rigid_velocities.rigid_body_velocities).
+MAX_RIGID_VELOCITY_SWEEPS = 256
+VELOCITY_SWEEP_TOLERANCE = 1.0e-3
 #: Sweeps of the shock propagation through stacks of rigid bodies, per level, in the position
-#: and the velocity passes.
+#: and the velocity passes (at least, in the velocity pass: see above).
 SHOCK_SWEEPS = 4
 #: Reach of the touching-particle search beyond twice a particle's motion, in mean bounds.
 NEAR_MARGIN = 0.1
@@ -88,10 +100,13 @@ class RigidBodyContacts(Stage):
         width = RC.PAIR_ROW + (settings.contact_capacity if model.uses_pairs else 0)
         self.bodies = rigid_bodies(model)
         self.rows = ContactRows(z((n, width)), z((n, width)), np.zeros(n, dtype=np.int64),
-                                np.zeros(nb, dtype=np.int64), z((n, width, 3)), z((nb, 6)), z(n))
+                                np.zeros(nb, dtype=np.int64), z((n, width, 3)), z((nb, 6)), z(n),
+                                z(nb), np.ones((n, width)))
+        self.sweep_tolerance = RIGID_SWEEP_TOLERANCE * float(model.bound_s.mean())
         self.vrows = VelocityRows(np.zeros(n * width, dtype=np.int64),
                                   np.zeros(nb, dtype=np.int64), z((n, width, 4)), z((nb, 6)),
-                                  np.zeros(nb, dtype=np.bool_), np.full(nb, -1, dtype=np.int64))
+                                  np.zeros(nb, dtype=np.bool_), np.full(nb, -1, dtype=np.int64),
+                                  z((n, 3)))
         self.start = SubstepStart(z((n, 3)), z((nb, 3)), z((nb, 4)), z((nb, 3)), z((nb, 3)))
         self.margin = NEAR_MARGIN * float(model.bound_s.mean())
         # soft particles the bodies touch are pushed by the opposite impulse
@@ -119,14 +134,17 @@ class RigidBodyContacts(Stage):
     def project(self, work, iteration: int) -> None:
         model = self.model
         p, qp, poses = work.p, work.qp, work.poses
-        for sweep in range(RIGID_POSITION_SWEEPS):
-            self.launch(RC.rigid_body_contacts, self.bodies, work.props, work.ground, work.planes, work.pairs,
-                                   self.start, work.shape, p, work.x, work.v, poses, self.rows,
-                                   work.rest_speed, work.relax, sweep == 0)
+        for sweep in range(MAX_RIGID_POSITION_SWEEPS):
+            self.launch(RC.rigid_body_contacts, self.bodies, work.props, work.ground, work.planes,
+                        work.pairs, self.start, work.shape, p, work.x, work.v, poses, self.rows,
+                        work.supports, work.rest_speed, work.relax, sweep == 0)
             # the others see this body where it went (Jacobi between bodies, in passes)
             if self.inter_body:
                 self.launch(SM.rigid_apply, p, qp, model.q_rest_s, model.rest_rel_s, model.body_s,
-                               model.unpinned_rigid_s, poses.centre, poses.quat)
+                            model.unpinned_rigid_s, poses.centre, poses.quat)
+            if (sweep + 1 >= RIGID_POSITION_SWEEPS
+                    and not self.rows.body_depth.max() > self.sweep_tolerance):
+                break
         if self.inter_body:
             # shock propagation through stacks: bottom up, each body out of the ones below it
             top = self.launch(RC.rigid_levels, self.bodies, work.props, work.pairs, self.rows,
@@ -136,15 +154,17 @@ class RigidBodyContacts(Stage):
                                          work.pairs, work.shape, p, qp, poses, self.rows,
                                          self.vrows.levels, top, SHOCK_SWEEPS)
         if self.soft_partners:
-            self.launch(RC.soft_partner_pushes, p, work.pairs, work.props, self.rows.impulse)
+            self.launch(RC.soft_partner_pushes, p, qp, model.radii_s, work.pairs, work.props,
+                        self.rows.impulse, work.ground, work.planes)
 
     def velocities(self, work) -> None:
-        self.launch(RV.rigid_body_velocities, self.bodies, work.props, work.ground, work.planes, work.pairs,
-                                 self.start, work.shape, work.x, work.v, work.v_pre, work.poses,
-                                 self.rows, self.vrows, work.inv_h, work.rest_speed,
-                                 RIGID_VELOCITY_SWEEPS, SHOCK_SWEEPS if self.inter_body else 0)
-        self.launch(RV.set_body_velocities, work.x, work.v, work.omega, self.model.body_s, self.vrows.touched,
-                               work.poses.centre, self.vrows.velocity)
+        self.launch(RV.rigid_body_velocities, self.bodies, work.props, work.ground, work.planes,
+                    work.pairs, self.start, work.shape, work.x, work.v, work.v_pre, work.poses,
+                    self.rows, self.vrows, work.inv_h, work.rest_speed, RIGID_VELOCITY_SWEEPS,
+                    MAX_RIGID_VELOCITY_SWEEPS, VELOCITY_SWEEP_TOLERANCE * work.rest_speed,
+                    SHOCK_SWEEPS if self.inter_body else 0)
+        self.launch(RV.set_body_velocities, work.x, work.v, work.omega, self.model.body_s,
+                    self.vrows.touched, work.poses.centre, self.vrows.velocity)
 
     def max_penetration(self) -> float:
         return float(self.rows.depth.max())
