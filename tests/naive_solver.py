@@ -446,8 +446,8 @@ class NaiveSolver:
                 if level[i] >= 0:
                     continue
                 for j, nij, hs in pairs[i]:
-                    if level[j] != below:
-                        continue
+                    if level[j] != below or (below > 0 and md.body_s[i] == md.body_s[j]):
+                        continue  # within a body only the first level (supports.stack_supports)
                     if nij @ (p[i] - p[j]) - hs <= touch and nij @ normal[j] >= HELD_COS:
                         level[i], normal[i] = below + 1, normal[j]
                         added += 1

@@ -439,6 +439,8 @@ def apply_pair_corrections(p, dp, out, soft, first, ground, planes, qp, radii):
     same penetration again)."""
     for i in prange(p.shape[0]):
         if soft[i]:
+            if out[i, 0] == 0.0 and out[i, 1] == 0.0 and out[i, 2] == 0.0:
+                continue  # no contact moved it
             dx, dy, dz = keep_out(ground, planes, qp, radii, p, i, out[i, 0], out[i, 1], out[i, 2])
             p[i, 0] += dx
             p[i, 1] += dy

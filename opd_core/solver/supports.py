@@ -48,19 +48,27 @@ MAX_LEVELS = 16
 
 
 @kernel
+def surface_plane(ground, planes, k, surface):
+    """(has, n, height) of static surface ``surface`` (0 the ground, 1 particle k's collider
+    plane)."""
+    if surface == 0:
+        if not ground.use:
+            return False, 0.0, 0.0, 1.0, 0.0
+        return True, ground.nx, ground.ny, ground.nz, ground.height
+    plane = planes.plane
+    if plane.shape[0] == 0 or not math.isfinite(plane[k, 3]):
+        return False, 0.0, 0.0, 1.0, 0.0
+    return True, plane[k, 0], plane[k, 1], plane[k, 2], plane[k, 3]
+
+
+@kernel
 def surface_gap(ground, planes, q, radii, pos, k, surface):
     """(gap, s): particle k's clearance from static surface ``surface`` (0 the ground, 1 its
     collider plane) at ``pos`` with orientation ``q``, and that surface's normal; gap = inf where
     there is none."""
-    if surface == 0:
-        if not ground.use:
-            return math.inf, 0.0, 0.0, 1.0
-        sx, sy, sz, height = ground.nx, ground.ny, ground.nz, ground.height
-    else:
-        plane = planes.plane
-        if plane.shape[0] == 0 or not math.isfinite(plane[k, 3]):
-            return math.inf, 0.0, 0.0, 1.0
-        sx, sy, sz, height = plane[k, 0], plane[k, 1], plane[k, 2], plane[k, 3]
+    has, sx, sy, sz, height = surface_plane(ground, planes, k, surface)
+    if not has:
+        return math.inf, sx, sy, sz
     gap = sx * pos[k, 0] + sy * pos[k, 1] + sz * pos[k, 2] - height - support_of(q, radii, k, sx, sy, sz)
     return gap, sx, sy, sz
 
@@ -74,7 +82,13 @@ def static_supports(pos, q, radii, ground, planes, touch, supports):
     for i in prange(pos.shape[0]):
         level[i] = -1
         best = touch
+        bound = max(radii[i, 0], max(radii[i, 1], radii[i, 2]))
         for surface in range(2):
+            has, sx, sy, sz, height = surface_plane(ground, planes, i, surface)
+            # the support is at most the largest semi-axis: far particles skip it
+            if not has or (sx * pos[i, 0] + sy * pos[i, 1] + sz * pos[i, 2] - height - bound
+                           > best):
+                continue
             gap, sx, sy, sz = surface_gap(ground, planes, q, radii, pos, i, surface)
             if gap <= best:
                 best = gap
@@ -85,13 +99,18 @@ def static_supports(pos, q, radii, ground, planes, touch, supports):
 
 
 @parallel_kernel
-def stack_supports(pos, pairs, touch, below, supports):
+def stack_supports(pos, pairs, body, touch, below, supports):
     """Level ``below`` + 1 for the particles of no level yet that rest on one of level
     ``below``: a pair contact closed within ``touch`` whose normal (from it to the particle) is
     within 50° of that one's support direction, which the particle inherits. Returns how many
     got the level. (A particle this pass raises from −1 is read by the others only to compare
     with ``below``, which neither −1 nor ``below`` + 1 equals: the result does not depend on
-    the order.)"""
+    the order.)
+
+    Within one body (self contacts, ``body`` (N,)) only the first level is passed on: a body's
+    own springs carry the rest of it, and a level is what holds a particle against the push of
+    those above it, which an unlevelled particle gives as well as a higher one (a 10k-particle
+    bunny's self contacts would otherwise take a pass per layer, every iteration)."""
     cand_j = pairs.j
     cand_n = pairs.n
     cand_h = pairs.h
@@ -104,7 +123,7 @@ def stack_supports(pos, pairs, touch, below, supports):
             continue
         for c in range(cand_count[i]):
             j = cand_j[i, c]
-            if level[j] != below:
+            if level[j] != below or (below > 0 and body[i] == body[j]):
                 continue
             nx, ny, nz = cand_n[i, c, 0], cand_n[i, c, 1], cand_n[i, c, 2]
             gap = (nx * (pos[i, 0] - pos[j, 0]) + ny * (pos[i, 1] - pos[j, 1])
@@ -170,10 +189,13 @@ def keep_out(ground, planes, q, radii, pos, k, dx, dy, dz):
     """The displacement d of particle k at ``pos`` (orientation ``q``) with its part into a
     static surface cut so that it ends on the surface, or no deeper than it already was."""
     for surface in range(2):
-        gap, sx, sy, sz = surface_gap(ground, planes, q, radii, pos, k, surface)
-        if not math.isfinite(gap):
+        has, sx, sy, sz, _height = surface_plane(ground, planes, k, surface)
+        if not has:
             continue
         dn = sx * dx + sy * dy + sz * dz
+        if dn >= 0.0:
+            continue  # not towards the surface (the allowed motion is never above 0)
+        gap, sx, sy, sz = surface_gap(ground, planes, q, radii, pos, k, surface)
         allowed = -max(gap, 0.0)  # the normal motion it may make: down to the surface
         if dn < allowed:
             dx += (allowed - dn) * sx

@@ -97,7 +97,7 @@ class PairContacts(Stage):
             self.launch(S.rigid_supports, model.body_ptr_s, model.body_unpinned_rigid,
                         work.supports)
         for below in range(S.MAX_LEVELS - 1):
-            if self.launch(S.stack_supports, work.p, work.pairs, self.touch, below,
+            if self.launch(S.stack_supports, work.p, work.pairs, model.body_s, self.touch, below,
                            work.supports) == 0:
                 break
             if self.rigid_bodies:
