@@ -1,8 +1,10 @@
 """numba options, chosen once for the whole core.
 
-- ``cache=True`` everywhere so a new process loads compiled kernels in about a second instead
-  of compiling for tens of seconds. Set ``NUMBA_CACHE_DIR`` before importing numba to move the
-  cache (the Blender add-on points it at a per-user folder).
+- Every kernel is cached on disk so a new process loads compiled kernels in about a second
+  instead of compiling for tens of seconds: in :mod:`opd_core.kernel_cache`'s folder keyed by the
+  content of the whole core and its version (numba's own ``cache=True`` notices only edits of the
+  kernel's own file). Set ``NUMBA_CACHE_DIR`` before importing numba to move the cache (the
+  Blender add-on points it at a per-user folder; the key folders go in ``<it>/opd/``).
 - ``FASTMATH`` leaves out ``nnan`` and ``ninf``: full fastmath lets LLVM assume no NaN/Inf and
   compile ``isnan``/``isfinite`` checks away, which would blind the stability guard. It also
   leaves out ``reassoc`` so the order of floating-point sums is the one written in the source:
@@ -17,8 +19,9 @@
 - ``parallel=True`` only on drivers that own a ``prange``; leaf kernels are serial and
   ``nogil``.
 
-numba's cache freezes module-level globals as constants and does not notice edits in other
-modules: pass tunables as arguments, never read them from globals inside kernels.
+numba freezes module-level globals as constants at compile time: pass tunables as arguments,
+never read them from globals inside kernels (the cache key changes with any edit, but a global
+changed at run time is not seen by a compiled kernel).
 
 Threading layer: OpenMP with passive waits first, unless the user chose a layer. Measured here
 (numba 0.68.1, Debian's libtbb.so.12, 2 shared cores): with TBB every ``parallel=True`` launch
@@ -36,6 +39,8 @@ import os
 
 import numba
 
+from . import kernel_cache
+
 
 def _prefer_passive_openmp() -> None:
     if os.environ.get("NUMBA_THREADING_LAYER") or os.environ.get("NUMBA_THREADING_LAYER_PRIORITY"):
@@ -48,14 +53,25 @@ _prefer_passive_openmp()
 
 FASTMATH = frozenset({"nsz", "afn"})
 
+
+def _cached_njit(**options):
+    """``numba.njit(**options)`` with :mod:`opd_core.kernel_cache`'s cache instead of numba's."""
+    jit = numba.njit(**options)
+
+    def decorate(func):
+        return kernel_cache.cached(jit(func))
+
+    return decorate
+
+
 #: Serial leaf kernel.
-kernel = numba.njit(cache=True, nogil=True, fastmath=set(FASTMATH))
+kernel = _cached_njit(nogil=True, fastmath=set(FASTMATH))
 
 #: Driver that owns a ``numba.prange`` loop.
-parallel_kernel = numba.njit(cache=True, nogil=True, parallel=True, fastmath=set(FASTMATH))
+parallel_kernel = _cached_njit(nogil=True, parallel=True, fastmath=set(FASTMATH))
 
 #: Kernel whose NaN/Inf checks must survive: no fastmath at all.
-checked_kernel = numba.njit(cache=True, nogil=True)
+checked_kernel = _cached_njit(nogil=True)
 
 prange = numba.prange
 
