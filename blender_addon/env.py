@@ -5,15 +5,21 @@ Three ways the add-on can find ``opd_core`` and numba:
 - **extension** (Blender 4.2+): Blender installed the numba and llvmlite wheels listed in
   ``blender_manifest.toml``; ``opd_core`` is a sub-package of the add-on folder (``build.py``
   copies it in). Nothing here touches ``sys.path``.
-- **legacy add-on** (Blender 3.x): the zip carries the wheels in ``wheels/``; on first use they are
-  unpacked into a per-user folder which is put on ``sys.path``. numpy is unpacked only when that
-  Blender has none (Debian's build).
+- **legacy add-on** (Blender 3.x): the zip carries the wheels in ``wheels/``. On first use every
+  module the core needs (:data:`REQUIREMENTS`: numpy, numba with its llvmlite, scipy) is checked,
+  with its version; what is missing, too old or broken is unpacked from those wheels into a
+  per-user folder of its own, put first on ``sys.path``. What is there and fits is used (numba on
+  Blender's path without scipy gets the bundled scipy only); numpy is unpacked only when that
+  Blender has none (Debian's build), never over one it has.
 - **development**: the add-on is loaded from the repository and ``opd_core`` is importable
   (``pip install -e .``).
 
 numba's cache must point at a writable per-user folder *before* numba is imported: an
 installed add-on's folder may be read-only, and numba otherwise falls back to folders that may
-not exist.  Importing this module is cheap (no numpy, no numba).
+not exist. The core keeps its kernels in ``<that folder>/opd/<version>-<content hash>/``
+(``opd_core.kernel_cache``: any edit of the core gives a new folder, old ones are pruned), and
+the linux-x64 extension ships that folder for its own sources, copied there on first use.
+Importing this module is cheap (no numpy, no numba).
 
 What cannot be found is raised as :class:`MissingDependencyError`, which every operator reports
 (with the fix) like the core's ``OPDError``; any other ``ImportError`` is a bug and shows its
@@ -23,9 +29,11 @@ traceback.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import sys
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -41,7 +49,8 @@ _compiled = False
 
 
 class MissingDependencyError(ImportError):
-    """numba, numpy or the core cannot be imported here; the message says how to install them.
+    """numpy, numba, scipy or the core cannot be imported here (or not in a version the core
+    works with); the message names the module, the version found and needed, and the fix.
 
     An ``ImportError`` (so scripts that catch that still do), but its own type so that operators
     report exactly this and let every other ``ImportError`` through as the bug it is. It lives here,
@@ -110,49 +119,254 @@ def _wheel_fits(name: str) -> bool:
     return False
 
 
-def _importable(module: str) -> bool:
-    try:
-        importlib.import_module(module)
-    except ImportError:
-        return False
+@dataclass(frozen=True)
+class Requirement:
+    """A module the core imports, its distribution and the oldest version it works with."""
+
+    module: str
+    minimum: str
+    why: str
+
+
+#: What the core imports, in the order they are checked (numba imports numpy; llvmlite comes with
+#: numba, whose import checks that llvmlite and numpy fit it). The minimums are pyproject.toml's
+#: (a test checks they agree).
+REQUIREMENTS = (
+    Requirement("numpy", "1.24", "arrays everywhere"),
+    Requirement("numba", "0.59", "the solver's kernels"),
+    Requirement("scipy", "1.10", "the particle generator"),
+)
+#: Unpacked together with the module of the key (a numba wheel needs its own llvmlite).
+COMPANIONS = {"numba": ("llvmlite",)}
+
+_dependencies_ok = False
+
+
+def version_tuple(text: str) -> tuple[int, ...]:
+    """``"1.26.4"`` → ``(1, 26, 4)``; ``"2.0.0rc1"`` → ``(2, 0, 0)``; ``"0.50.0dev0"`` → ``(0, 50, 0)``."""
+    parts = []
+    for piece in text.split("."):
+        digits = ""
+        for ch in piece:
+            if not ch.isdigit():
+                break
+            digits += ch
+        if not digits:
+            break
+        parts.append(int(digits))
+        if len(digits) < len(piece):
+            break
+    return tuple(parts)
+
+
+def satisfies(version: str, spec: str) -> bool:
+    """Whether ``version`` meets a comma-separated specifier like ``">=1.24,<2.4"`` (numeric
+    comparisons only; enough for the requirements wheels declare)."""
+    have = version_tuple(version)
+    for clause in (c.strip() for c in spec.split(",")):
+        if not clause:
+            continue
+        op = next(o for o in (">=", "<=", "==", "!=", "~=", ">", "<", "") if clause.startswith(o))
+        want = version_tuple(clause[len(op):].strip())
+        width = max(len(have), len(want))
+        a, b = have + (0,) * (width - len(have)), want + (0,) * (width - len(want))
+        ok = {">=": a >= b, "<=": a <= b, ">": a > b, "<": a < b, "==": a == b, "!=": a != b,
+              "~=": a >= b, "": True}[op]
+        if not ok:
+            return False
     return True
 
 
-def ensure_dependencies() -> None:
-    """Make numba (and numpy) importable; raise :class:`MissingDependencyError` with the fix if impossible.
+def _installed_version(module: str) -> tuple[str | None, str]:
+    """(version, where) of ``module`` as ``import`` would find it now, without importing it (a
+    module already imported reports its own ``__version__``)."""
+    loaded = sys.modules.get(module)
+    if loaded is not None:
+        return getattr(loaded, "__version__", None), os.path.dirname(getattr(loaded, "__file__", "") or "")
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.submodule_search_locations and spec.origin is None:
+        return None, ""
+    where = os.path.dirname(spec.origin) if spec.origin else next(iter(spec.submodule_search_locations or []), "")
+    parent = os.path.dirname(where)
+    try:
+        from importlib import metadata
 
-    Only the legacy add-on unpacks anything; an extension or a development checkout finds numba
-    where Blender or pip put it.
-    """
-    configure_numba_cache()
-    have_numpy = _importable("numpy")
-    if have_numpy and _importable("numba"):
-        return
-    wheels = sorted(p for p in WHEELS_DIR.glob("*.whl") if _wheel_fits(p.name)) if WHEELS_DIR.is_dir() else []
-    if not wheels:
-        missing = "numba" if have_numpy else "numpy and numba"
-        raise MissingDependencyError(
-            f"OPD needs {missing} for Blender's Python {sys.version_info.major}.{sys.version_info.minor} "
-            f"and this add-on carries no wheels for it; install them with "
-            f"'{sys.executable} -m pip install --target <folder> numba' and add <folder> to "
-            f"PYTHONPATH, or install the OPD extension zip in Blender 4.2 or later"
-        )
+        for dist in metadata.distributions(path=[parent]):
+            if (dist.metadata["Name"] or "").lower().replace("-", "_") == module:
+                return dist.version, where
+    except Exception:  # noqa: BLE001 - unreadable metadata: import it to ask
+        pass
+    try:
+        return getattr(importlib.import_module(module), "__version__", None), where
+    except ImportError:
+        return None, where
+
+
+@dataclass
+class Problem:
+    """A requirement this Python does not meet: what was found and why it does not do."""
+
+    requirement: Requirement
+    found: str | None
+    where: str
+    reason: str
+    loaded: bool  # imported by someone else before OPD looked: cannot be replaced in this session
+
+    def describe(self) -> str:
+        r = self.requirement
+        found = f"found {r.module} {self.found} in {self.where}" if self.found else f"found no {r.module}"
+        return f"{r.module} >= {r.minimum} ({r.why}): {found}; {self.reason}"
+
+
+def check_dependencies(imports: bool = True, preloaded: frozenset[str] = frozenset()) -> list[Problem]:
+    """Every requirement this Python does not meet. The versions come from the installed
+    metadata; with ``imports`` the ones that fit are imported too, so a module that is there but
+    broken, or a numba that does not fit its numpy or llvmlite, counts. ``preloaded``: modules
+    imported before OPD looked (by Blender or another add-on), which cannot be replaced."""
+    problems = []
+    for r in REQUIREMENTS:
+        loaded = r.module in preloaded
+        found, where = _installed_version(r.module)
+        if found is None:
+            problems.append(Problem(r, None, where, "missing", loaded))
+            continue
+        if not satisfies(found, f">={r.minimum}"):
+            problems.append(Problem(r, found, where, f"older than {r.minimum}", loaded))
+            continue
+        if imports:
+            try:
+                importlib.import_module(r.module)
+            except ImportError as exc:
+                problems.append(Problem(r, found, where, f"it does not import: {exc}", loaded))
+    return problems
+
+
+def _forget_modules(names: tuple[str, ...]) -> None:
+    """Drop a failed or unfit import so that the bundled copy can be imported instead."""
+    for key in list(sys.modules):
+        if key.split(".", 1)[0] in names:
+            del sys.modules[key]
+
+
+def _bundled_wheels() -> dict[str, Path]:
+    """{distribution: wheel} of the bundled wheels for this Python and platform."""
+    if not WHEELS_DIR.is_dir():
+        return {}
+    return {_wheel_tags(p.name)[0]: p for p in sorted(WHEELS_DIR.glob("*.whl")) if _wheel_fits(p.name)}
+
+
+def wheel_requires(wheel: Path, dist: str) -> str | None:
+    """The version specifier ``wheel`` declares for ``dist`` (``Requires-Dist``), e.g. ``">=1.24,<2.4"``."""
+    with zipfile.ZipFile(wheel) as zf:
+        meta = next((n for n in zf.namelist() if n.endswith(".dist-info/METADATA")), None)
+        text = zf.read(meta).decode() if meta else ""
+    for line in text.splitlines():
+        if line.lower().startswith("requires-dist:"):
+            req = line.split(":", 1)[1].split(";", 1)[0].strip()
+            name = req.replace("(", " ").split()[0] if req else ""
+            for sep in "<>=!~ (":
+                name = name.split(sep, 1)[0]
+            if name.lower() == dist:
+                return req[len(name):].strip().strip("()").replace(" ", "")
+    return None
+
+
+def _unpack(wheel: Path) -> Path:
+    """Unpack ``wheel`` into its own per-user folder (once) and return that folder."""
     tag = f"py{sys.version_info.major}{sys.version_info.minor}"
-    target = user_dir(f"deps-{tag}")
-    for wheel in wheels:
-        dist = _wheel_tags(wheel.name)[0]
-        if dist == "numpy" and have_numpy:
-            continue  # Blender's own numpy wins; numba wheels are built against its ABI range
-        stamp = target / f".{wheel.name}.done"
-        if not stamp.exists():
-            with zipfile.ZipFile(wheel) as zf:
-                zf.extractall(target)
-            stamp.write_text("ok\n")
-    if str(target) not in sys.path:
-        sys.path.insert(0, str(target))
+    target = user_dir(f"deps-{tag}") / wheel.name[:-4]
+    stamp = target / ".done"
+    if not stamp.exists():
+        with zipfile.ZipFile(wheel) as zf:
+            zf.extractall(target)
+        stamp.write_text("ok\n")
+    return target
+
+
+def _fix_hint(module: str) -> str:
+    py = f"{sys.version_info.major}.{sys.version_info.minor}"
+    return (f"install one for Blender's Python {py} with '{sys.executable} -m pip install --target <folder> "
+            f"{module}' and add <folder> to PYTHONPATH, or install the OPD extension zip in Blender 4.2 or later")
+
+
+def ensure_dependencies() -> None:
+    """Make every module the core needs importable in a version it works with; raise
+    :class:`MissingDependencyError` naming the module, the version found, the one needed and the
+    fix when that is impossible.
+
+    What this Python already has and fits is used (Blender's numpy always: Blender and numba's
+    wheels are built against it). Whatever is missing, too old or broken comes from the wheels
+    this add-on carries (the legacy zip; an extension's wheels are installed by Blender), each
+    unpacked once into its own per-user folder that goes first on ``sys.path``; a bundled numba
+    brings its llvmlite. A bundled wheel is used only if the numpy here is one it declares it
+    works with. Versions are checked before anything is imported (numba imports scipy, so an old
+    scipy is replaced before numba sees it), then every module is imported once to be sure.
+    """
+    global _dependencies_ok
+    configure_numba_cache()
+    if _dependencies_ok:
+        return
+    preloaded = frozenset(r.module for r in REQUIREMENTS if r.module in sys.modules)
+    unpacked: list[Path] = []
+    for imports in (False, True):
+        problems = check_dependencies(imports, preloaded)
+        if problems:
+            _use_bundled(problems, unpacked)
+    still = check_dependencies(True, preloaded)
+    if still:
+        raise MissingDependencyError(
+            "OPD unpacked its bundled " + ", ".join(w.name for w in unpacked) + " into "
+            + str(user_dir(f"deps-py{sys.version_info.major}{sys.version_info.minor}")) + ", but OPD needs "
+            + "; ".join(p.describe() for p in still) + ": delete that folder and retry, or "
+            + _fix_hint(still[0].requirement.module))
+    _dependencies_ok = True
+
+
+def _use_bundled(problems: list[Problem], unpacked: list[Path]) -> None:
+    """Put the bundled wheels for ``problems`` first on ``sys.path`` (``unpacked`` collects
+    them); raise :class:`MissingDependencyError` for what they cannot fix."""
+    wheels = _bundled_wheels()
+    numpy_problem = next((p for p in problems if p.requirement.module == "numpy"), None)
+    if numpy_problem is not None and numpy_problem.found is not None:
+        raise MissingDependencyError(
+            f"OPD needs {numpy_problem.describe()}; OPD does not replace a numpy this Blender has "
+            f"(Blender and its add-ons are built against it): use a Blender whose numpy is "
+            f"{numpy_problem.requirement.minimum} or newer, or remove the old numpy from PYTHONPATH")
+    fixes: list[Path] = []
+    for p in problems:
+        module = p.requirement.module
+        if p.loaded and p.found is not None:
+            raise MissingDependencyError(
+                f"OPD needs {p.describe()}; it was imported before OPD looked (by Blender or another add-on), "
+                f"so OPD cannot use its own copy in this session: disable that add-on and restart Blender, or "
+                f"{_fix_hint(module)}")
+        if module not in wheels:
+            raise MissingDependencyError(
+                f"OPD needs {p.describe()}; this add-on carries no {module} wheel for Blender's Python "
+                f"{sys.version_info.major}.{sys.version_info.minor} on this platform: {_fix_hint(module)}")
+        if wheels[module] in unpacked:
+            return  # the bundled copy is there already and does not do either: reported by the caller
+        for dist in (module, *COMPANIONS.get(module, ())):
+            if dist in wheels and wheels[dist] not in fixes:
+                fixes.append(wheels[dist])
+    if numpy_problem is None:
+        import numpy
+
+        for wheel in fixes:
+            need = wheel_requires(wheel, "numpy")
+            if need and not satisfies(numpy.__version__, need):
+                raise MissingDependencyError(
+                    f"OPD needs {_wheel_tags(wheel.name)[0]} and its bundled {wheel.name} needs numpy {need}, "
+                    f"but this Blender's numpy is {numpy.__version__} ({os.path.dirname(numpy.__file__ or '')}): "
+                    f"{_fix_hint(_wheel_tags(wheel.name)[0])}")
+    for wheel in fixes:
+        folder = str(_unpack(wheel))
+        if folder in sys.path:
+            sys.path.remove(folder)
+        sys.path.insert(0, folder)
+        unpacked.append(wheel)
+    _forget_modules(tuple({_wheel_tags(w.name)[0] for w in fixes}))
     importlib.invalidate_caches()
-    if not _importable("numba"):
-        raise MissingDependencyError(f"OPD unpacked numba into {target} but it does not import; delete that folder and retry")
 
 
 def _core_name() -> str:
@@ -214,33 +428,15 @@ def forget_multiprocessing_main() -> None:
 
 
 def solver_cache_warm() -> bool:
-    """Whether numba's cache holds the solver's kernels, compiled from the core installed now.
+    """Whether numba's cache holds solver kernels compiled from the core installed now.
 
-    Then the first bake of a session loads them (1-2 s); otherwise it compiles (23-30 s). numba
-    keeps a function's cache in ``<NUMBA_CACHE_DIR>/<dir name>_<sha1 of the dir>/`` as
-    ``<module>.<function>-<line>.py<ver>.nbi`` (``numba.core.caching._CacheLocator``); an index
-    older than its source file is stale (a reinstalled add-on has new file times). A guess for an
-    estimate only: a scene that needs kernels no earlier bake used compiles those.
+    Then the first bake of a session loads them (1-2 s); otherwise it compiles (23-30 s). The
+    core's cache (``opd_core.kernel_cache``) is keyed by the content of its sources, so any
+    kernel in this key's folder was compiled from these sources, here or by ``build.py`` (the
+    linux-x64 extension ships them). A guess for an estimate only: a scene that needs kernels
+    no earlier bake used compiles those.
     """
-    import hashlib
-
-    folder = os.environ.get("NUMBA_CACHE_DIR")
-    if not folder:
-        return False
-    source_dir = os.path.abspath(os.path.join(os.path.dirname(importlib.import_module(_core_name()).__file__ or ""),
-                                              "solver"))
-    cache = Path(folder) / f"solver_{hashlib.sha1(source_dir.encode()).hexdigest()}"
-    indexes = list(cache.glob("*.nbi")) if cache.is_dir() else []
-    if not indexes:
-        return False
-    for index in indexes:
-        source = Path(source_dir) / (index.name.split(".", 1)[0] + ".py")
-        try:
-            if source.is_file() and index.stat().st_mtime < source.stat().st_mtime:
-                return False
-        except OSError:
-            return False
-    return True
+    return bool(core_module("kernel_cache").holds("solver"))
 
 
 def first_compile_pending() -> bool:
