@@ -16,6 +16,15 @@ Outputs, per platform ``P`` (``linux_x64``, ``windows_x64``, ``macos_arm64``, ``
   Blender 3.x (Preferences ▸ Add-ons ▸ Install). The wheels for each ``--legacy-python`` are
   inside, plus numpy, which is unpacked on first use only where that Blender has none.
 
+The extension for the platform the build runs on (linux-x64 here) also ships numba's cache of
+every kernel the default scenes use, compiled for a portable CPU of that platform
+(``opd_core/_kernel_cache/<version>-<content hash>/``; ``scripts/build_kernel_cache.py`` builds
+and checks it, see :mod:`opd_core.kernel_cache`): a fresh install's first bake loads its kernels
+instead of compiling them for most of a minute. It needs numba, numpy and scipy in the Python that
+runs the build, the same numba and Python version as the extension's wheels, and about two
+minutes (kept in ``.cache/kernel-cache-build`` between builds of an unchanged core);
+``--no-kernel-cache`` leaves it out.
+
 Wheels come from ``pip download`` with hash checking: the expected SHA-256 of each file is taken
 from the package index's JSON simple API (PEP 691) and handed to pip as ``--hash``; the verified hashes are kept in
 ``<wheels-dir>/SHA256SUMS`` so an offline build from that folder is verified too. The zips hold
@@ -56,6 +65,11 @@ EXTENSION_PYTHON = "3.11"  # Blender 4.2 - 5.0
 DEFAULT_LEGACY_PYTHONS = ("3.10", "3.11")  # official Blender 3.1-3.6; Debian's 3.4 uses 3.11
 EXCLUDE_DIRS = {"__pycache__", "tests", ".pytest_cache", ".mypy_cache", "wheels", "opd_core", ".git"}
 EXCLUDE_SUFFIXES = (".pyc", ".pyo", ".orig", ".rej", ".tmp", ".blend1", "~")
+#: The import name of the core in the extension as "Install from Disk" installs it (the
+#: ``user_default`` repository). numba's cache files name the modules they import, so the shipped
+#: cache is built under this name; installed elsewhere the kernels compile on first use as before.
+EXTENSION_CORE_PACKAGE = "bl_ext.user_default.opd.opd_core"
+KERNEL_CACHE_DIR = "_kernel_cache"  # opd_core.kernel_cache.SHIPPED_DIR_NAME
 
 
 def this_platform() -> str:
@@ -256,7 +270,46 @@ def manifest(plat: str, wheels: list[Wheel]) -> str:
     return text
 
 
-def build_extension(plat: str, wheels: list[Wheel], out: Path) -> Path:
+def kernel_cache_unavailable(plat: str, wheels: list[Wheel]) -> str | None:
+    """Why this build cannot make the shipped kernel cache for ``plat`` (None: it can)."""
+    if plat != this_platform():
+        return f"it is compiled on the platform it is for, and this is {this_platform()}"
+    if f"{sys.version_info.major}.{sys.version_info.minor}" != EXTENSION_PYTHON:
+        return f"it is compiled by Python {EXTENSION_PYTHON} (Blender's), and this is {sys.version.split()[0]}"
+    try:
+        from importlib.metadata import version as dist_version
+
+        here = {d: dist_version(d) for d in ("numba", "numpy", "scipy")}
+    except Exception as exc:  # noqa: BLE001 - not installed here
+        return f"numba, numpy and scipy must be installed in this Python ({exc})"
+    shipped = next(w.name.split("-")[1] for w in wheels if w.dist == "numba")
+    if here["numba"] != shipped:
+        return f"numba {shipped} is shipped but numba {here['numba']} is installed here"
+    return None
+
+
+def build_kernel_cache(out: Path, work: Path | None) -> Path:
+    """numba's cache of the core's kernels (``scripts/build_kernel_cache.py``): ``out/<key>/``."""
+    with tempfile.TemporaryDirectory(prefix="opd-build-core-") as tmp:
+        staged = Path(tmp) / "opd_core"
+        for path in _core_files():
+            dest = staged / path.relative_to(CORE)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(path.read_bytes())
+        cmd = [sys.executable, str(ROOT / "scripts" / "build_kernel_cache.py"), str(staged), EXTENSION_CORE_PACKAGE,
+               str(out)] + (["--work", str(work)] if work is not None else [])
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("OPD-KERNEL-CACHE ")]
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"error: building the kernel cache failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    info = json.loads(lines[-1][len("OPD-KERNEL-CACHE "):])
+    print(f"kernel cache {info['key']}: {info['fill']['compiled']} kernels compiled for a generic CPU, "
+          f"{info['files']} files, {info['bytes'] / 1e6:.1f} MB; a fresh process here loaded "
+          f"{info['check']['loaded']} and compiled {info['check']['compiled']}", file=sys.stderr)
+    return out / info["key"]
+
+
+def build_extension(plat: str, wheels: list[Wheel], out: Path, kernel_cache: Path | None = None) -> Path:
     target = out / f"opd-{version()}-{plat.replace('-', '_')}.zip"
     with zipfile.ZipFile(target, "w") as zf:
         for path in _source_files(ADDON, EXCLUDE_DIRS):
@@ -265,6 +318,10 @@ def build_extension(plat: str, wheels: list[Wheel], out: Path) -> Path:
             _write(zf, rel, data)
         for path in _core_files():
             _write(zf, "opd_core/" + path.relative_to(CORE).as_posix(), path.read_bytes())
+        if kernel_cache is not None:
+            for path in sorted(p for p in kernel_cache.rglob("*") if p.is_file()):
+                rel = path.relative_to(kernel_cache.parent).as_posix()
+                _write(zf, f"opd_core/{KERNEL_CACHE_DIR}/{rel}", path.read_bytes())
         for w in wheels:
             _write(zf, f"wheels/{w.name}", w.path.read_bytes())
     return target
@@ -297,6 +354,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="numba requirement (default: the installed version, else the newest for each platform)")
     parser.add_argument("--legacy-python", nargs="*", default=list(DEFAULT_LEGACY_PYTHONS),
                         help="Python versions of the Blender 3.x builds the legacy zip serves (none: skip it)")
+    parser.add_argument("--no-kernel-cache", action="store_true",
+                        help="do not ship numba's cache of the kernels in this platform's extension")
+    parser.add_argument("--kernel-cache-work", type=Path, default=ROOT / ".cache" / "kernel-cache-build",
+                        help="numba cache folder kept between builds (default .cache/kernel-cache-build)")
     args = parser.parse_args(argv)
 
     plats = args.platform or [this_platform()]
@@ -325,7 +386,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"note: {numba_spec} has no wheel for {plat}; using the newest numba that has one",
                   file=sys.stderr)
             wheels = platform_wheels(plat, EXTENSION_PYTHON, args.wheels_dir, args.offline, spec, False)
-        print(build_extension(plat, wheels, args.out))
+        kernel_cache = None
+        why_not = "--no-kernel-cache" if args.no_kernel_cache else kernel_cache_unavailable(plat, wheels)
+        if why_not is None:
+            with tempfile.TemporaryDirectory(prefix="opd-kernel-cache-") as tmp:
+                kernel_cache = build_kernel_cache(Path(tmp), args.kernel_cache_work)
+                print(build_extension(plat, wheels, args.out, kernel_cache))
+        else:
+            if plat == this_platform() and not args.no_kernel_cache:
+                print(f"note: the {plat} extension ships no kernel cache: {why_not}", file=sys.stderr)
+            print(build_extension(plat, wheels, args.out))
         if args.legacy_python:
             legacy: list[Wheel] = []
             for py in args.legacy_python:

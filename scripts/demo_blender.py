@@ -19,6 +19,45 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _extent(mesh_path: str):
+    sys.path.insert(0, str(ROOT))
+    from opd_core.meshio import load_mesh
+
+    vertices = load_mesh(mesh_path).vertices
+    return vertices.max(0) - vertices.min(0)
+
+
+def bunny_scene(bpy, mesh_path: str, frames: int):
+    """The demo's scene in the current ``bpy`` file: ``mesh_path`` as a soft body (stiffness 0.8)
+    resting half its size above OPD's ground, frames 1 to ``frames``; returns the object. Also
+    what ``bench/bench_cold_start.py`` bakes."""
+    sys.path.insert(0, str(ROOT))
+    from opd_core.meshio import load_mesh
+
+    mesh_in = load_mesh(mesh_path)
+    for o in list(bpy.data.objects):
+        bpy.data.objects.remove(o)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    me = bpy.data.meshes.new("Body")
+    me.from_pydata(mesh_in.vertices.tolist(), [], mesh_in.faces.tolist())
+    me.update()
+    for poly in me.polygons:
+        poly.use_smooth = True
+    ob = bpy.data.objects.new(Path(mesh_path).stem, me)
+    scene.collection.objects.link(ob)
+    ext = mesh_in.vertices.max(0) - mesh_in.vertices.min(0)
+    if Path(mesh_path).stem == "bunny":
+        ob.rotation_euler = (1.5707963, 0.0, 0.4)  # the bunny file is y-up
+    bpy.context.view_layer.update()
+    zmin = min((ob.matrix_world @ v.co).z for v in me.vertices)
+    ob.location.z = 0.5 * float(ext.max()) - zmin
+    ob.opd.role = "SOFT_BODY"
+    ob.opd.stiffness = 0.8
+    scene.opd.use_ground = True
+    return ob
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("zip")
@@ -36,30 +75,9 @@ def main() -> int:
     if not hasattr(bpy.ops.opd, "bake") or not hasattr(bpy.types.Object, "opd"):
         bpy.ops.extensions.package_install_files(filepath=str(Path(args.zip).resolve()), repo="user_default",
                                                  enable_on_install=True)
-    sys.path.insert(0, str(ROOT))
-    from opd_core.meshio import load_mesh
-
-    mesh_in = load_mesh(args.mesh)
-    for o in list(bpy.data.objects):
-        bpy.data.objects.remove(o)
+    ob = bunny_scene(bpy, args.mesh, args.frames)
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, args.frames
-    me = bpy.data.meshes.new("Body")
-    me.from_pydata(mesh_in.vertices.tolist(), [], mesh_in.faces.tolist())
-    me.update()
-    for poly in me.polygons:
-        poly.use_smooth = True
-    ob = bpy.data.objects.new(Path(args.mesh).stem, me)
-    scene.collection.objects.link(ob)
-    ext = mesh_in.vertices.max(0) - mesh_in.vertices.min(0)
-    if Path(args.mesh).stem == "bunny":
-        ob.rotation_euler = (1.5707963, 0.0, 0.4)  # the bunny file is y-up
-    bpy.context.view_layer.update()
-    zmin = min((ob.matrix_world @ v.co).z for v in me.vertices)
-    ob.location.z = 0.5 * float(ext.max()) - zmin
-    ob.opd.role = "SOFT_BODY"
-    ob.opd.stiffness = 0.8
-    scene.opd.use_ground = True
+    ext = _extent(args.mesh)
     t = time.perf_counter()
     bpy.ops.opd.bake(objects=ob.name)
     print(f"demo: baked {args.frames} frames in {time.perf_counter() - t:.1f} s", flush=True)

@@ -120,3 +120,43 @@ def test_offline_without_wheels_fails_with_the_fix(tmp_path):
         capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode != 0 and "--offline" in (proc.stderr + proc.stdout)
+
+
+def test_extension_ships_the_kernel_cache_of_its_own_sources(zips, tmp_path):
+    """The linux-x64 extension carries numba's cache of its kernels (scripts/build_kernel_cache.py),
+    under the key of exactly the sources it ships; the legacy zip carries none."""
+    from opd_core import kernel_cache
+
+    with zipfile.ZipFile(zips["extension"]) as zf:
+        names = zf.namelist()
+        zf.extractall(tmp_path / "ext", [n for n in names if n.startswith("opd_core/")])
+    cached = [n for n in names if n.startswith("opd_core/_kernel_cache/")]
+    keys = {n.split("/")[2] for n in cached}
+    version = re.search(r'__version__\s*=\s*"([^"]+)"', (tmp_path / "ext" / "opd_core" / "__init__.py").read_text()).group(1)
+    assert keys == {kernel_cache.source_key(tmp_path / "ext" / "opd_core", version)}, keys
+    assert keys == {kernel_cache.key()}  # the zip's sources are this checkout's
+    packages = {n.split("/")[3] for n in cached}
+    assert packages >= {"bl_ext.user_default.opd.opd_core.solver", "bl_ext.user_default.opd.opd_core.generator",
+                        "bl_ext.user_default.opd.opd_core"}, packages
+    assert any(n.endswith(".nbi") for n in cached) and any(n.endswith(".nbc") for n in cached)
+    with zipfile.ZipFile(zips["legacy"]) as zf:
+        assert not [n for n in zf.namelist() if "_kernel_cache" in n]
+
+
+def test_no_kernel_cache_option_and_other_platforms_ship_none(zips, tmp_path):  # zips: the wheels are there
+    sys.path.insert(0, str(ROOT))
+    import build
+
+    wheels = [build.Wheel(Path("numba-0.68.1-cp311-cp311-win_amd64.whl"))]
+    assert "platform" in build.kernel_cache_unavailable("windows-x64", wheels)
+    assert build.kernel_cache_unavailable(build.this_platform(), [build.Wheel(Path(
+        "numba-0.1.0-cp311-cp311-manylinux_2_28_x86_64.whl"))]).startswith("numba 0.1.0 is shipped")
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "build.py"), "--offline", "--wheels-dir", str(harness.WHEELS),
+         "--out", str(tmp_path), "--legacy-python", "--no-kernel-cache"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    ext = next(tmp_path.glob("*.zip"))
+    with zipfile.ZipFile(ext) as zf:
+        assert not [n for n in zf.namelist() if "_kernel_cache" in n]
