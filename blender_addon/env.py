@@ -31,6 +31,8 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import os
+import re
+import shutil
 import sys
 import zipfile
 from dataclasses import dataclass
@@ -90,10 +92,31 @@ def configure_numba_cache() -> Path:
     else:
         folder = user_dir("numba_cache")
         os.environ["NUMBA_CACHE_DIR"] = str(folder)
+        remove_old_layout(folder)
     numba_config = sys.modules.get("numba.core.config")
     if numba_config is not None:
         numba_config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
     return folder
+
+
+_OLD_LAYOUT = re.compile(r"^\w+_[0-9a-f]{40}$")
+
+
+def remove_old_layout(folder: Path) -> list[Path]:
+    """Delete the folders numba's own cache made in OPD's per-user cache folder before the core
+    kept its kernels in content-keyed folders (``<source dir name>_<sha1 of its path>``, e.g.
+    ``solver_3f2a...``): nothing reads them any more. Only for the add-on's own folder, never for
+    a ``NUMBA_CACHE_DIR`` the user set (other programs may share that)."""
+    removed: list[Path] = []
+    try:
+        children = list(folder.iterdir())
+    except OSError:
+        return removed
+    for child in children:
+        if _OLD_LAYOUT.match(child.name) and child.is_dir():
+            shutil.rmtree(child, ignore_errors=True)
+            removed.append(child)
+    return removed
 
 
 def _wheel_tags(name: str) -> tuple[str, str, str]:

@@ -212,7 +212,9 @@ class _KeyedLocator(_CacheLocator):
 
 
 class _KeyedCacheImpl(CompileResultCacheImpl):
-    _locator_classes = [_KeyedLocator]
+    # numba's own locators after ours: a kernel made with opd_core.jit's decorators in a file
+    # outside the core (a test, a tool) is cached as numba caches it
+    _locator_classes = [_KeyedLocator, *CompileResultCacheImpl._locator_classes]
 
 
 class KernelCache(FunctionCache):

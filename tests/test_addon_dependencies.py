@@ -65,6 +65,25 @@ def test_wheel_requires_reads_the_metadata(tmp_path):
     assert env.wheel_requires(wheel, "scipy") is None
 
 
+def test_the_old_cache_layout_goes_from_the_addons_own_folder_only(tmp_path, monkeypatch):
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setitem(sys.modules, "bpy", None)  # no Blender: the user cache folder
+    monkeypatch.setitem(sys.modules, "numba.core.config", None)  # keep this process's numba cache as it is
+    own = tmp_path / "opd" / "numba_cache"
+    old = own / f"solver_{'ab' * 20}"
+    keep = [own / "opd" / "0.1.0-0123456789abcdef", own / "notes"]
+    for folder in (old, *keep):
+        folder.mkdir(parents=True)
+    assert env.configure_numba_cache() == own
+    assert not old.exists() and all(k.exists() for k in keep)
+    theirs = tmp_path / "theirs"
+    (theirs / f"solver_{'ab' * 20}").mkdir(parents=True)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(theirs))
+    env.configure_numba_cache()
+    assert (theirs / f"solver_{'ab' * 20}").exists()  # a folder the user chose is left alone
+
+
 # ---------------------------------------------------------------- fallbacks, in child processes
 def _fake_wheel(folder: Path, dist: str, version: str, requires: list[str] = ()) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
