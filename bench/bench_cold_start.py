@@ -69,9 +69,12 @@ def child(zip_path: str, frames: int) -> int:
     total = time.perf_counter() - t_call[0]
     sys.stdout = real_stdout
     first = next((t for t, line in stamps if "frame 1/" in line), None)
+    kernel_cache = next(m for name, m in sys.modules.items() if name.endswith("opd_core.kernel_cache"))
+    counts = kernel_cache.compile_counts()
     result = {"first_frame_s": first, "bake_s": total, "install_s": install_s, "installed_before": installed,
               "startup_s": t_call[0] - t0, "particles": int(ob.opd.particle_count) if hasattr(ob.opd, "particle_count")
-              else None, "log": [f"{t:7.2f} s  {line}" for t, line in stamps]}
+              else None, "kernels_loaded": counts["loaded"], "kernels_compiled": counts["compiled"],
+              "log": [f"{t:7.2f} s  {line}" for t, line in stamps]}
     print("OPD-BENCH " + json.dumps(result), flush=True)
     return 0
 
@@ -120,7 +123,8 @@ def main() -> int:
                 results.append(res)
                 print(f"{kind}: first frame {res['first_frame_s']:.1f} s after Bake "
                       f"(bake {res['bake_s']:.1f} s, install {res['install_s']:.1f} s, "
-                      f"process {res['process_s']:.1f} s)", flush=True)
+                      f"process {res['process_s']:.1f} s; kernels: {res['kernels_loaded']} loaded, "
+                      f"{res['kernels_compiled']} compiled)", flush=True)
                 for line in res["log"]:
                     if "frame 2/" in line:
                         break
