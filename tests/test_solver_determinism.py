@@ -104,7 +104,7 @@ import json, sys
 sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
 import solver_graphs as G
 from opd_core.solver import *
-from opd_core.solver import contacts, integrate, pair_search, shape_matching
+from opd_core.solver import colliders, contacts, goal_springs, integrate, pair_search, shape_matching, supports
 model = Model.build([G.box(2, 2, 2, 0.1)], Material(stiffness=1.0, damping=0.5))
 sim = Simulator(model)
 state = State.rest(model)
@@ -112,7 +112,9 @@ sim.step(state, 0)
 kernels = {{"ground_contacts": contacts.ground_contacts, "find_contacts": pair_search.find_contacts,
            "pair_contacts": contacts.pair_contacts, "ground_friction": contacts.ground_friction,
            "gather_goals": shape_matching.gather_goals, "damping_apply": integrate.damping_apply,
-           "rigid_apply": shape_matching.rigid_apply}}
+           "rigid_apply": shape_matching.rigid_apply, "goal_project": goal_springs.goal_project,
+           "goal_damp": goal_springs.goal_damp, "collider_planes": colliders.collider_planes,
+           "static_supports": supports.static_supports}}
 out = {{k: len(f.signatures) for k, f in kernels.items()}}
 out["stages"] = sim.stage_names()
 print(json.dumps(out))
@@ -120,7 +122,8 @@ print(json.dumps(out))
 
 
 def test_stages_a_scene_does_not_use_are_not_compiled():
-    # a rigid body in free fall: no ground, no contacts, no soft clusters, no damping
+    # a rigid body in free fall: no ground, no contacts, no soft clusters, no damping, no goals,
+    # no colliders (moving or still), no supports
     out = _run(UNUSED.format(root=str(ROOT), tests=str(ROOT / "tests")), 2)
     assert out.pop("stages") == ["rigid_fit", "rigid_poses"]
     assert out.pop("rigid_apply") == 1
