@@ -63,24 +63,31 @@ class BakeJob:
 
     def __init__(self, context: Any, bodies: list[Any]) -> None:
         env.core()  # numpy, numba and the core first: scene_build needs numpy
-        from . import scene_build
+        from . import evaluated, scene_build
 
         errors = env.core_module("errors")
         self.scene_name = context.scene.name
         self.body_names = [o.name for o in bodies]
         self.output = context.scene.opd.output
+        # every body and collider as the animated scene shows it, over the bake's frames
+        colliders = scene_build.collider_objects(context.scene)
+        self.readings = scene_build.read(context.scene, bodies, colliders)
+        self.outputs, self.notes = evaluated.output_choices(self.readings, self.body_names, self.output)
         self.blend_dir = ""
-        if self.output == "POINT_CACHE":
+        cached = [n for n in self.body_names if self.outputs[n] == "POINT_CACHE"]
+        if cached:
             if not bpy.data.filepath:
+                forced = [n for n in cached if self.output != "POINT_CACHE"]
+                why = (f"{', '.join(forced)}: {self.notes[forced[0]]}; that needs a saved .blend"
+                       if forced else f"{', '.join(cached)}: point-cache output goes to //opd_cache/ next to "
+                                      f"the .blend")
                 raise errors.InputError(
-                    f"{', '.join(self.body_names)}: point-cache output goes to //opd_cache/ next to the .blend; "
-                    f"save the .blend first or set Output to Shape Keys"
-                )
+                    f"{why}; save the .blend first" + ("" if forced else " or set Output to Shape Keys"))
             import os
 
             self.blend_dir = os.path.dirname(bpy.path.abspath("//"))
         # the particles: the stored ones where nothing that shapes them changed, else generated
-        self.inputs = {o.name: scene_build.particle_inputs(o) for o in bodies}
+        self.inputs = {o.name: scene_build.particle_inputs(o, self.readings[o.name]) for o in bodies}
         self.graphs: dict[str, Any] = {}
         for o in bodies:
             stored = particles.stored_graph(o, self.inputs[o.name].key)
@@ -88,9 +95,10 @@ class BakeJob:
                 self.graphs[o.name] = stored
         self.reused = [n for n in self.body_names if n in self.graphs]
         self.to_generate = [n for n in self.body_names if n not in self.graphs]
-        specs = [scene_build.body_spec(o, self.inputs[o.name], self.graphs.get(o.name)) for o in bodies]
-        self.scene = scene_build.build_scene(context.scene, bodies, scene_build.collider_objects(context.scene),
-                                             body_specs=specs)
+        specs = [scene_build.body_spec(o, self.inputs[o.name], self.graphs.get(o.name), self.readings[o.name])
+                 for o in bodies]
+        self.scene = scene_build.build_scene(context.scene, bodies, colliders, body_specs=specs,
+                                             readings=self.readings)
         self.start_frame = int(context.scene.frame_start)
         self.total = int(context.scene.frame_end) - self.start_frame + 1
         self.clock = progress.FrameClock(self.total)
@@ -219,7 +227,7 @@ class BakeJob:
         Re-raises what the worker raised: an ``OPDError`` for the user to fix, anything else as
         the bug it is.
         """
-        from . import convert, output, particle_preview
+        from . import convert, evaluated, output, particle_preview
 
         errors = env.core_module("errors")
         pc2 = env.core_module("pc2")
@@ -252,7 +260,15 @@ class BakeJob:
         for k, (name, (path, data)) in enumerate(caches.items()):
             obj = bpy.data.objects[name]
             start = int(round(data.start_frame))
-            output.write_bake(obj, self.output, path, data.positions, start, self.blend_dir)
+            mode = self.outputs[name]
+            positions = data.positions
+            moving = self.readings[name].output_matrices()
+            if moving is not None:  # a deforming body whose object moves too
+                positions = evaluated.frames_in_moving_space(positions, moving)
+                if mode == "POINT_CACHE":
+                    path = str(pc2.write_pc2(self.workdir.path / f"moving-{k}.pc2", positions, float(start)))
+            output.write_bake(obj, mode, path, positions, start, self.blend_dir,
+                              index=evaluated.cache_index(obj))
             inputs = self.inputs[name]
             if name in self.to_generate:
                 particles.store_graph(obj, self.graphs[name], inputs.key, inputs.panel)
@@ -263,12 +279,13 @@ class BakeJob:
             obj.opd.bake_seconds = float(result.wall_time)
             how = "reused from Generate" if name in self.reused else "generated"
             summary = (f"{name}: baked frames {start}-{start + data.frame_count - 1} to "
-                       + ("a point cache" if self.output == "POINT_CACHE" else "shape keys")
-                       + f" in {result.wall_time:.1f} s ({obj.opd.particle_count} particles, {how})")
+                       + ("a point cache" if mode == "POINT_CACHE" else "shape keys")
+                       + f" in {result.wall_time:.1f} s ({obj.opd.particle_count} particles, {how})"
+                       + (f"; {self.notes[name]}" if name in self.notes else ""))
             obj.opd.last_report = summary
             lines.append(summary)
             cost = convert.shape_key_cost_mb(data.frame_count, data.vertex_count)
-            if self.output == "SHAPE_KEYS" and cost > SHAPE_KEY_WARN_MB:
+            if mode == "SHAPE_KEYS" and cost > SHAPE_KEY_WARN_MB:
                 lines.append(f"warning: {name}: {data.frame_count} shape keys of {data.vertex_count} vertices add "
                              f"~{cost:.0f} MB to the .blend and make playback heavy; set Output to Point Cache")
         lines.extend(f"warning: {w}" for w in getattr(result, "warnings", []))

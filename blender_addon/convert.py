@@ -15,9 +15,8 @@ import numpy as np
 
 from . import env
 
-#: Every shape key, modifier and file OPD makes carries this prefix; nothing else is touched.
-KEY_PREFIX = "OPD."
-MODIFIER_NAME = "OPD Cache"
+from .stack import KEY_PREFIX, MODIFIER_NAME, is_opd_key  # noqa: F401  (OPD's names: numpy-free)
+
 CACHE_DIR = "//opd_cache/"
 
 
@@ -25,10 +24,6 @@ CACHE_DIR = "//opd_cache/"
 def key_name(frame: int) -> str:
     """Name of the shape key holding baked ``frame`` (sorts in frame order up to 99999)."""
     return f"{KEY_PREFIX}{frame:05d}" if frame >= 0 else f"{KEY_PREFIX}m{-frame:04d}"
-
-
-def is_opd_key(name: str) -> bool:
-    return re.fullmatch(re.escape(KEY_PREFIX) + r"(m?\d{4,5})", name) is not None
 
 
 def key_data_path(name: str) -> str:
@@ -146,6 +141,42 @@ def group_vertices(obj: Any, group_name: str, threshold: float = 0.5) -> np.ndar
         if any(g.group == index and g.weight > threshold for g in v.groups)
     ]
     return np.array(picked, dtype=np.int64)
+
+
+def group_weights(obj: Any, group_name: str, default: float) -> np.ndarray:
+    """(V,) float64: each vertex's weight in the named vertex group, ``default`` for the vertices
+    outside it. Raises ``KeyError`` when the group does not exist."""
+    group = obj.vertex_groups.get(group_name)
+    if group is None:
+        raise KeyError(group_name)
+    index = group.index
+    weights = np.full(len(obj.data.vertices), float(default))
+    for v in obj.data.vertices:
+        for g in v.groups:
+            if g.group == index:
+                weights[v.index] = g.weight
+                break
+    return weights
+
+
+def evaluated_positions(evaluated_obj: Any) -> np.ndarray:
+    """(V, 3) float32 vertex positions of an evaluated mesh object (after its modifiers), local.
+
+    Blender 3.5+ keeps positions in the ``position`` attribute, which ``foreach_get`` copies 15×
+    faster than ``vertices``' ``co`` (0.6 against 9 ms for 100k vertices in 5.0.1); 3.4 reads a
+    temporary ``to_mesh()``."""
+    mesh = evaluated_obj.data
+    attrs = getattr(mesh, "attributes", None)
+    pos = attrs.get("position") if attrs is not None else None
+    if pos is not None and pos.domain == "POINT" and pos.data_type == "FLOAT_VECTOR":
+        flat = np.empty(len(pos.data) * 3, dtype=np.float32)
+        pos.data.foreach_get("vector", flat)
+        return flat.reshape(-1, 3)
+    temp = evaluated_obj.to_mesh()
+    try:
+        return get_positions(temp.vertices, len(temp.vertices))
+    finally:
+        evaluated_obj.to_mesh_clear()
 
 
 def set_positions(collection: Any, positions: np.ndarray) -> None:

@@ -26,7 +26,12 @@ class GenerateJob:
         from . import scene_build
 
         self.body_names = [o.name for o in objs]
-        self.inputs = {o.name: scene_build.particle_inputs(o) for o in objs}
+        from . import evaluated
+
+        for o in objs:
+            scene_build.check_mesh(o)
+        readings = evaluated.read_start(context.scene, objs)  # at the start frame, as a bake reads them
+        self.inputs = {o.name: scene_build.particle_inputs(o, readings[o.name]) for o in objs}
         self.graphs: dict[str, Any] = {}
         for o in objs:
             stored = particles.stored_graph(o, self.inputs[o.name].key)

@@ -144,22 +144,24 @@ def remove_shape_keys(obj: Any) -> int:
 
 
 # ------------------------------------------------------------------ point cache
-def _move_modifier_first(obj: Any, mod: Any) -> None:
-    index = list(obj.modifiers).index(mod)
-    if index == 0:
+def _move_modifier(obj: Any, mod: Any, index: int) -> None:
+    current = list(obj.modifiers).index(mod)
+    if current == index:
         return
     if hasattr(obj.modifiers, "move"):  # 4.x+
-        obj.modifiers.move(index, 0)
+        obj.modifiers.move(current, index)
         return
     with bpy.context.temp_override(object=obj, active_object=obj):  # 3.x has no API call
-        bpy.ops.object.modifier_move_to_index(modifier=mod.name, index=0)
+        bpy.ops.object.modifier_move_to_index(modifier=mod.name, index=index)
 
 
-def attach_point_cache(obj: Any, rel_path: str, start_frame: int) -> Any:
-    """Add the Mesh Cache modifier that plays ``rel_path`` (PC2) from ``start_frame``, first in the stack."""
+def attach_point_cache(obj: Any, rel_path: str, start_frame: int, index: int = 0) -> Any:
+    """Add the Mesh Cache modifier that plays ``rel_path`` (PC2) from ``start_frame`` at
+    ``index`` in the stack: first, or right after the modifiers that deform the mesh the body
+    was simulated from (:func:`.evaluated.cache_index`), whose result it overwrites."""
     mod = obj.modifiers.new(name=convert.MODIFIER_NAME, type="MESH_CACHE")
-    # off until it is first in the stack: evaluated after a modifier that changes the vertex count
-    # it would flag a (harmless, but alarming) "vertex count mismatch"
+    # off until it is in place: evaluated after a modifier that changes the vertex count it
+    # would flag a (harmless, but alarming) "vertex count mismatch"
     mod.show_viewport = False
     mod.show_render = False
     mod.cache_format = "PC2"
@@ -172,7 +174,7 @@ def attach_point_cache(obj: Any, rel_path: str, start_frame: int) -> Any:
     mod.interpolation = "NONE"  # baked frames exactly, no resampling
     mod.forward_axis = "POS_Y"
     mod.up_axis = "POS_Z"
-    _move_modifier_first(obj, mod)
+    _move_modifier(obj, mod, index)
     mod.show_viewport = True
     mod.show_render = True
     obj.opd.cache_file = rel_path
@@ -196,7 +198,8 @@ def remove_point_cache(obj: Any, delete_file: bool = True) -> int:
 
 
 # ------------------------------------------------------------------ all of it
-def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_frame: int, blend_dir: str) -> None:
+def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_frame: int, blend_dir: str,
+               index: int = 0) -> None:
     """Replace OPD's output of ``obj`` with a bake of (F, V, 3) object-space ``positions``.
 
     Parameters
@@ -209,6 +212,8 @@ def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_
         Scene frame of ``positions[0]``.
     blend_dir : str
         Folder of the saved .blend (point cache only).
+    index : int
+        Where the Mesh Cache modifier goes in the stack (point cache only).
     """
     if mode != "POINT_CACHE":
         remove_outputs(obj)
@@ -224,7 +229,7 @@ def write_bake(obj: Any, mode: str, pc2_path: str, positions: np.ndarray, start_
     old = os.path.abspath(bpy.path.abspath(obj.opd.cache_file or rel))
     remove_outputs(obj, delete_file=old != os.path.abspath(final))
     os.replace(tmp, final)
-    attach_point_cache(obj, rel, start_frame)
+    attach_point_cache(obj, rel, start_frame, index)
     obj.opd.baked_frames = len(positions)
 
 

@@ -6,7 +6,8 @@ Properties ▸ Physics ▸ **OPD Oriented Particles** (Role, and what the object
 
 - Material (soft body): stiffness, density, damping
 - Particles (soft body): the generator's settings, Generate, the count, the preview toggle
-- Goals and Pins (soft body): the pin group (goals come here, issue 17)
+- Goals and Pins (soft body): the pin group, the goals (weight, group, stiffness, damping) and
+  the motion the body starts with (inherited from its animation, plus velocity and spin)
 - Collision (soft body or collider): friction, bounce, self collision / the collider's friction
 - Solver, Cache, Quality Report (scene-wide, marked with the scene icon; shown for soft bodies,
   the only objects a bake starts from)
@@ -22,7 +23,7 @@ from typing import Any, Callable
 
 import bpy
 
-from . import jobs
+from . import jobs, stack
 
 #: Above this many MB of .blend (convert.shape_key_cost_mb) the panel recommends the point cache.
 SHAPE_KEY_WARN_MB = 100.0
@@ -62,15 +63,52 @@ def draw_progress(layout: Any, s: Any, details: bool = True) -> None:
         col.label(text=rest)
 
 
-def _prop_with_unit(layout: Any, data: Any, name: str, unit: str) -> None:
+def _prop_with_unit(layout: Any, data: Any, name: str, unit: str, text: str | None = None) -> None:
     """A property whose unit Blender cannot show, with the unit greyed under its value: beside
     the value (a label, or the field's own text) left the value too little room at the default
-    width (222 px: "100 kg/…" for 1000 kg/m³)."""
-    layout.prop(data, name)
+    width (222 px: "100 kg/…" for 1000 kg/m³). ``text`` replaces the property's name."""
+    if text is None:
+        layout.prop(data, name)
+    else:
+        layout.prop(data, name, text=text)
     split = layout.split(factor=0.4)
     split.active = False
     split.label(text="")
     split.label(text=unit)
+
+
+#: Width in px of the Properties editor in Blender's default layout at 1280×800, for drawing
+#: without a region (scripts, tests).
+DEFAULT_REGION_WIDTH = 222
+#: Average width in px of a character of the UI font at UI scale 1, a little above what ``blf``
+#: measures on a report's conclusion (5.2 px in Blender 3.4, 5.4 px in 5.0, 11 pt) so that a
+#: wrapped line is not cut off.
+CHAR_WIDTH_PX = 6.0
+
+
+def wrap_text(text: str, width_px: float, ui_scale: float = 1.0, indent_px: float = 0.0) -> list[str]:
+    """``text`` in lines that fit ``width_px`` of a panel (Blender cuts a long label off with
+    "…" instead of wrapping it); ``indent_px`` is taken by an icon or the panel's margins."""
+    import textwrap
+
+    chars = int((width_px - indent_px) / (CHAR_WIDTH_PX * ui_scale))
+    return textwrap.wrap(text, max(chars, 12), break_on_hyphens=False) or [""]
+
+
+def wrapped_label(layout: Any, context: Any, text: str, icon: str = "NONE") -> None:
+    """``text`` as labels wrapped to the region's width, the first with ``icon``, the others
+    indented to line up with it."""
+    region = getattr(context, "region", None)
+    width = region.width if region is not None and region.width > 1 else DEFAULT_REGION_WIDTH
+    prefs = getattr(context, "preferences", None)
+    scale = prefs.system.ui_scale if prefs is not None else 1.0
+    scale = scale if scale > 0 else 1.0  # (0 without a window: the bpy module, blender -b)
+    # margins of a panel (about 12 px each side), and the icon's 20 px
+    indent = scale * (24 + (20 if icon != "NONE" else 0))
+    col = layout.column(align=True)
+    col.scale_y = 0.8  # the lines of one text closer together than separate labels
+    for k, line in enumerate(wrap_text(text, width, scale, indent)):
+        col.label(text=line, icon=icon if k == 0 else ("BLANK1" if icon != "NONE" else "NONE"))
 
 
 def _split(layout: Any) -> None:
@@ -134,12 +172,23 @@ def draw_particles(layout: Any, context: Any) -> None:
 
 
 def draw_goals(layout: Any, context: Any) -> None:
+    """Pins, then the goals as Blender's Soft Body ▸ Goal panel lays them out (weight, group,
+    stiffness, damping), then the motion the body starts with."""
     obj = context.object
     o = obj.opd
     layout.prop_search(o, "pin_group", obj, "vertex_groups", text="Pins")
-    # Goals (issue 17) go here, below the pins, as Blender's Soft Body ▸ Goal panel lays them
-    # out: goal_default / goal_group / goal_stiffness / goal_damping, then a column with
-    # inherit_velocity, initial_velocity and initial_angular_velocity.
+    col = layout.column(align=True)
+    col.prop(o, "goal_default", text="Goal")
+    col.prop_search(o, "goal_group", obj, "vertex_groups", text="Group")
+    col = layout.column(align=True)
+    col.active = o.goal_default > 0.0 or bool(o.goal_group)
+    col.prop(o, "goal_stiffness", text="Stiffness")
+    col.prop(o, "goal_damping", text="Damping")
+    row = layout.row()
+    row.use_property_split = False  # the checkbox with its whole label
+    row.prop(o, "inherit_velocity")
+    layout.column().prop(o, "initial_velocity", text="Velocity")
+    _prop_with_unit(layout.column(), o, "initial_angular_velocity", "rad/s", text="Spin")
 
 
 def draw_collision(layout: Any, context: Any) -> None:
@@ -202,6 +251,9 @@ def draw_cache(layout: Any, context: Any) -> None:
             size, measured = _cache_bytes(obj, o.baked_frames)
             kind = "point cache" if o.cache_file else "shape keys"
             layout.label(text=f"{_megabytes(size)} of {kind}", icon="FILE_CACHE" if measured else "SHAPEKEY_DATA")
+        elif s.output == "SHAPE_KEYS" and stack.deformers(obj):
+            # shape keys would sit under the deforming modifiers: the bake says so and uses the cache
+            layout.label(text="Deformed: Point Cache", icon="INFO")
         elif s.output == "SHAPE_KEYS":
             size, _ = _cache_bytes(obj, frames)
             if size / 1e6 > SHAPE_KEY_WARN_MB:
@@ -238,15 +290,20 @@ def draw_cache(layout: Any, context: Any) -> None:
 
 
 def draw_report(layout: Any, context: Any) -> None:
-    """The quality report: its settings, button, last table, plot and recommendation."""
+    """The quality report: its settings, button, last table, conclusion and plot."""
     import json
 
     s = context.scene.opd
     col = layout.column(align=True)
     col.prop(s, "report_tolerance")
-    col.prop(s, "report_max_substeps")
-    col.prop(s, "report_max_iterations")
-    col.prop(s, "report_frames")
+    col.prop(s, "report_frames", text="Frames")
+    # the sweep's limits, the cost cap last; short labels under a heading, like Cycles' Max
+    # Bounces ("Max Substeps" is cut off at the default width)
+    col = layout.column(align=True)
+    col.label(text="Sweep up to")
+    col.prop(s, "report_max_substeps", text="Substeps")
+    col.prop(s, "report_max_iterations", text="Iterations")
+    _prop_with_unit(col, s, "report_max_seconds_per_frame", "s per frame", text="Time")
     if _busy(context.scene) and s.job == "REPORT":
         col = layout.column()
         draw_progress(col, s)
@@ -258,19 +315,27 @@ def draw_report(layout: Any, context: Any) -> None:
     if not s.report_json:
         return
     doc = json.loads(s.report_json)
-    grid = layout.grid_flow(columns=3, even_columns=True, align=True)
-    for head in ("setting", "time s", "error %"):
+    rows = doc["rows"]
+    per_frame = all("seconds_per_frame" in r for r in rows)  # (a report saved before the cost cap has none)
+    grid = layout.grid_flow(row_major=True, columns=3, even_columns=True, align=True)  # (a row per run)
+    for head in ("setting", "s/frame" if per_frame else "time s", "error %"):
         grid.label(text=head)
-    for r in doc["rows"]:
+    for r in rows:
         grid.label(text=r["label"] + (" *" if r["pareto"] else ""))
-        grid.label(text=f"{r['seconds']:.3g}")
+        grid.label(text=f"{r['seconds_per_frame' if per_frame else 'seconds']:.3g}")
         grid.label(text=f"{r['rms_worst_pct']:.3g}")
-    if not doc["converged"]:
-        layout.label(text=f"Reference off by {doc['reference_error_pct']:.2g} %", icon="ERROR")
     rec = doc.get("recommendation")
-    if rec:
+    text = (doc.get("conclusion") or {}).get("text")
+    if text:  # the recommendation, or what came closest within the cap
+        wrapped_label(layout, context, text[:1].upper() + text[1:],
+                      icon="CHECKMARK" if rec else ("ERROR" if not doc["converged"] else "INFO"))
+    elif rec:
         layout.label(text=f"Best: {rec['substeps']} substeps × {rec['iterations']} it.", icon="CHECKMARK")
-        layout.operator("opd.apply_recommendation", text="Apply", icon="CHECKMARK")
+    elif not doc["converged"]:
+        layout.label(text=f"Reference off by {doc['reference_error_pct']:.2g} %", icon="ERROR")
+    if rec:
+        layout.operator("opd.apply_recommendation", text=f"Apply {rec['substeps']} × {rec['iterations']}",
+                        icon="CHECKMARK")
     img = bpy.data.images.get("OPD Quality Report")
     if img is not None:
         img.preview_ensure()
@@ -302,7 +367,7 @@ OBJECT_TOPICS = (
     _Topic("particles", "Particles", draw_particles, _poll_soft,
            "The oriented particles that fill the mesh: how many and how linked (0 = from the mesh size)"),
     _Topic("goals", "Goals and Pins", draw_goals, _poll_soft,
-           "What holds the body in place", closed=True),
+           "What holds the body to its animation, and the motion it starts with", closed=True),
     _Topic("collision", "Collision", draw_collision, _poll_role,
            "Friction and bounce against the ground, colliders and other bodies", closed=True),
 )

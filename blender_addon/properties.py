@@ -101,6 +101,44 @@ class OPD_PG_object(bpy.types.PropertyGroup):
         description="Vertex group whose vertices (weight > 0.5) stay where they are; empty pins nothing",
         default="",
     )
+    # goals and inherited motion (issue 17); defaults are BodySpec's (the defaults check says so)
+    goal_default: FloatProperty(  # type: ignore[valid-type]
+        name="Goal",
+        description="How strongly vertices outside the goal group are pulled towards where the animation "
+                    "(keyframes, parents, armature, shape keys, modifiers) puts them: 0 is free, 1 follows it",
+        default=D.GOAL_DEFAULT, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    goal_group: StringProperty(  # type: ignore[valid-type]
+        name="Goal Group",
+        description="Vertex group whose weights (0..1) set the goal per vertex; vertices outside it use Goal. "
+                    "Empty: every vertex uses Goal",
+        default="",
+    )
+    goal_stiffness: FloatProperty(  # type: ignore[valid-type]
+        name="Goal Stiffness",
+        description="How hard the goals pull, like Stiffness: the same look at any substeps, iterations and "
+                    "object size; weight 1 with goal stiffness 1 follows the animation exactly",
+        default=D.GOAL_STIFFNESS, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    goal_damping: FloatProperty(  # type: ignore[valid-type]
+        name="Goal Damping", description="Damps the swinging about the goals: 0 keeps it, 1 removes it",
+        default=D.GOAL_DAMPING, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    inherit_velocity: BoolProperty(  # type: ignore[valid-type]
+        name="Inherit Velocity",
+        description="Start with the velocity and spin the object's animation has at the start frame "
+                    "(from the frame before it to the start frame)",
+        default=D.INHERIT_VELOCITY,
+    )
+    initial_velocity: FloatVectorProperty(  # type: ignore[valid-type]
+        name="Initial Velocity", description="Velocity added at the start frame (world space)",
+        default=(0.0, 0.0, 0.0), size=3, subtype="VELOCITY", unit="VELOCITY",
+    )
+    initial_angular_velocity: FloatVectorProperty(  # type: ignore[valid-type]
+        name="Initial Spin",
+        description="Angular velocity added at the start frame, in radians per second about the world axes",
+        default=(0.0, 0.0, 0.0), size=3, subtype="XYZ",
+    )
     # generator ---------------------------------------------------------------------------
     max_radius: FloatProperty(  # type: ignore[valid-type]
         name="Radius", description="Largest ellipsoid semi-axis (Max Radius); alone it also sets the particle "
@@ -183,6 +221,13 @@ class OPD_PG_scene(bpy.types.PropertyGroup):
     report_max_iterations: IntProperty(  # type: ignore[valid-type]
         name="Max Iterations", description="Largest iteration count the quality report tests (powers of two from 1)",
         default=D.REPORT_MAX_ITERATIONS, min=1, soft_max=32,
+    )
+    report_max_seconds_per_frame: FloatProperty(  # type: ignore[valid-type]
+        name="Max Time",
+        description="Cost cap, in seconds of bake time per frame: when no tested setting is within the "
+                    "tolerance the report goes on (more substeps, then iterations) until one is or the next "
+                    "would take longer than this; no setting above it is recommended",
+        default=D.REPORT_MAX_SECONDS_PER_FRAME, min=1e-3, soft_max=10.0, precision=2, step=10,
     )
     report_frames: IntProperty(  # type: ignore[valid-type]
         name="Report Frames", description="Frames the quality report simulates (0 = the scene's frame range)",

@@ -1,7 +1,10 @@
 """Blender objects and settings → the core's frozen ``Scene`` (all in world space).
 
 Runs in the main thread (reads ``bpy`` data); what it returns is plain arrays and dataclasses
-that a worker thread can bake without touching Blender.
+that a worker thread can bake without touching Blender. Objects are read as the animated scene
+shows them (:mod:`.evaluated`): a body starts from its evaluated mesh at the start frame and
+follows its animation (goals, pins, inherited motion); a collider moves and deforms as it does
+in the scene.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from . import convert, env, particles
+from . import convert, env, evaluated, particles
 
 
 @dataclass
@@ -55,15 +58,26 @@ def material(obj: Any) -> Any:
     )
 
 
-def mesh_arrays(obj: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices local (V,3), triangles (F,3)) of the object's own mesh, before modifiers."""
+def _scene() -> Any:
+    import bpy
+
+    return bpy.context.scene
+
+
+def check_mesh(obj: Any) -> None:
+    """Raise the core's ``InputError`` unless ``obj`` is a mesh object with faces."""
     errors = _core_errors()
     if obj.type != "MESH":
         raise errors.InputError(f"{obj.name}: is a {obj.type.lower()}, not a mesh; OPD simulates mesh objects only")
     mesh = obj.data
     if len(mesh.vertices) == 0 or len(mesh.polygons) == 0:
         raise errors.InputError(f"{obj.name}: the mesh has no faces; OPD needs a closed surface mesh")
-    return convert.mesh_vertices(mesh), convert.mesh_triangles(mesh)
+
+
+def read_start(obj: Any) -> evaluated.Reading:
+    """``obj`` (a soft body) checked and read at the scene's start frame only (no animation)."""
+    check_mesh(obj)
+    return evaluated.read_start(_scene(), [obj])[obj.name]
 
 
 @dataclass
@@ -88,9 +102,12 @@ class ParticleInputs:
         return env.core_module("scene").transform_points(self.matrix_world, self.vertices)
 
 
-def particle_inputs(obj: Any) -> ParticleInputs:
-    vertices, faces = mesh_arrays(obj)
-    matrix = convert.matrix_to_array(obj.matrix_world)
+def particle_inputs(obj: Any, reading: evaluated.Reading | None = None) -> ParticleInputs:
+    """What shapes ``obj``'s particles: its mesh and matrix at the start frame (read unless
+    ``reading`` is given)."""
+    if reading is None:
+        reading = read_start(obj)
+    vertices, faces, matrix = reading.vertices, reading.faces, reading.matrix
     settings = generator_settings(obj)
     key = particles.particle_key(vertices, faces, matrix, settings.to_dict(), env.core().__version__)
     return ParticleInputs(obj.name, vertices, faces, matrix, settings, key, particles.panel_inputs(obj),
@@ -107,47 +124,80 @@ def generate(inputs: ParticleInputs) -> Any:
         return generator.generate_graph(inputs.world_vertices(), inputs.faces, inputs.settings)
 
 
-def body_spec(obj: Any, inputs: ParticleInputs | None = None, graph: Any = None) -> Any:
-    """The core's ``BodySpec`` of ``obj``; ``graph`` (world space) skips its generation."""
+def _missing_group(obj: Any, what: str, name: str) -> Exception:
+    return _core_errors().InputError(
+        f"{obj.name}: {what} group {name!r} does not exist; pick one of "
+        f"{[g.name for g in obj.vertex_groups]} or clear the field")
+
+
+def goal_weights(obj: Any) -> Any:
+    """The body's goal weight per vertex, 0..1: the goal group's weights, ``goal_default`` for
+    the vertices outside it (one number when every vertex has the same)."""
+    o = obj.opd
+    default = float(o.goal_default)
+    if not o.goal_group:
+        return default
+    try:
+        weights = convert.group_weights(obj, o.goal_group, default)
+    except KeyError:
+        raise _missing_group(obj, "goal", o.goal_group) from None
+    return float(weights[0]) if np.all(weights == weights[0]) else weights
+
+
+def body_spec(obj: Any, inputs: ParticleInputs | None = None, graph: Any = None,
+              reading: evaluated.Reading | None = None) -> Any:
+    """The core's ``BodySpec`` of ``obj``; ``graph`` (world space) skips its generation.
+
+    ``reading`` (:func:`.evaluated.read_objects` over the bake's frames) gives the body its
+    animation; without it the body is read at the start frame only (no animation)."""
     scene_mod = env.core_module("scene")
-    errors = _core_errors()
+    if reading is None:
+        reading = read_start(obj)
     if inputs is None:
-        vertices, faces = mesh_arrays(obj)
-        matrix = convert.matrix_to_array(obj.matrix_world)
-        settings = generator_settings(obj)
-    else:
-        vertices, faces, matrix, settings = inputs.vertices, inputs.faces, inputs.matrix_world, inputs.settings
+        inputs = particle_inputs(obj, reading)
     try:
         pins = convert.group_vertices(obj, obj.opd.pin_group)
     except KeyError:
-        raise errors.InputError(
-            f"{obj.name}: pin group {obj.opd.pin_group!r} does not exist; pick one of "
-            f"{[g.name for g in obj.vertex_groups]} or clear the field"
-        ) from None
+        raise _missing_group(obj, "pin", obj.opd.pin_group) from None
     if pins is not None and len(pins) == 0:
         pins = None
+    o = obj.opd
+    weights = goal_weights(obj)
+    pulled = bool(np.any(np.asarray(weights) > 0.0))
     return scene_mod.BodySpec(
         name=obj.name,
-        vertices=vertices,
-        faces=faces,
-        matrix_world=matrix,
+        vertices=inputs.vertices,
+        faces=inputs.faces,
+        matrix_world=inputs.matrix_world,
+        velocity=tuple(float(v) for v in o.initial_velocity),
+        angular_velocity=tuple(float(w) for w in o.initial_angular_velocity),
         material=material(obj),
-        generator=settings,
+        generator=inputs.settings,
         pin_vertices=pins,
+        animation=reading.animation(hold=pulled),
+        goal_weights=weights,
+        goal_stiffness=float(o.goal_stiffness),
+        goal_damping=float(o.goal_damping),
+        inherit_velocity=bool(o.inherit_velocity),
         graph=graph,
     )
 
 
-def collider_spec(obj: Any) -> Any:
+def collider_spec(obj: Any, reading: evaluated.Reading | None = None) -> Any:
+    """The core's ``ColliderSpec`` of ``obj``: its evaluated mesh (the whole stack) at the start
+    frame, moving and deforming as ``reading`` says (still without it)."""
     scene_mod = env.core_module("scene")
-    vertices, faces = mesh_arrays(obj)
+    if reading is None:
+        check_mesh(obj)
+        reading = evaluated.read_objects(_scene(), [], [obj], frames=[int(_scene().frame_start)])[obj.name]
     return scene_mod.ColliderSpec(
         name=obj.name,
-        vertices=vertices,
-        faces=faces,
-        matrix_world=convert.matrix_to_array(obj.matrix_world),
+        vertices=reading.vertices,
+        faces=reading.faces,
+        matrix_world=reading.matrix,
         static_friction=float(obj.opd.friction),
         dynamic_friction=float(obj.opd.friction),
+        animation=reading.animation(),
     )
 
 
@@ -167,18 +217,33 @@ def collider_objects(scene: Any) -> list[Any]:
     return [o for o in scene.objects if o.opd.role == "COLLIDER"]
 
 
+def read(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any]) -> dict[str, evaluated.Reading]:
+    """Every body and collider over the bake's frames (:func:`.evaluated.read_objects`: a
+    deforming body's vertices at every frame where goals or pins follow them), after the checks
+    of :func:`check_mesh`."""
+    for obj in list(bodies) + list(colliders):
+        check_mesh(obj)
+    followed = [o.name for o in bodies if o.opd.goal_default > 0.0 or o.opd.goal_group or o.opd.pin_group]
+    return evaluated.read_objects(scene, bodies, colliders, all_rows=followed)
+
+
 def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any],
-                body_specs: Sequence[Any] | None = None) -> Any:
+                body_specs: Sequence[Any] | None = None,
+                readings: dict[str, evaluated.Reading] | None = None) -> Any:
     """The core ``Scene`` for ``bodies`` (soft-body objects) and ``colliders`` in ``scene``;
-    ``body_specs`` replaces the ``BodySpec`` of each body when given."""
+    ``body_specs`` replaces the ``BodySpec`` of each body when given, ``readings``
+    (:func:`read`) what is read of the objects (read here when not given)."""
     scene_mod = env.core_module("scene")
     solver = env.core_module("solver")
+    if readings is None:
+        readings = read(scene, [] if body_specs is not None else bodies, colliders)
     ground = solver.Ground(height=float(scene.opd.ground_height)) if scene.opd.use_ground else None
     return scene_mod.Scene(
         solver=solver_settings(scene),
-        bodies=tuple(body_specs) if body_specs is not None else tuple(body_spec(o) for o in bodies),
+        bodies=tuple(body_specs) if body_specs is not None else tuple(
+            body_spec(o, reading=readings[o.name]) for o in bodies),
         ground=ground,
-        colliders=tuple(collider_spec(o) for o in colliders),
+        colliders=tuple(collider_spec(o, readings[o.name]) for o in colliders),
         frame_start=int(scene.frame_start),
         frame_end=int(scene.frame_end),
     )

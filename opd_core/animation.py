@@ -6,7 +6,7 @@ frame of each row, strictly increasing, and either
 - ``matrix_world`` (F, 4, 4): the object's local → world map at each row (keyframes, parents,
   constraints), or
 - ``vertices`` (F, V, 3): the world-space vertices at each row (an armature or any other
-  deformation; V is the mesh's vertex count).
+  deformation; V is the mesh's vertex count; float32 or float64).
 
 Between rows every point moves linearly (the points are interpolated, not the matrices, so a
 frame's row is met exactly); before the first row the first holds, after the last the last.
@@ -62,7 +62,14 @@ class Animation:
                 raise InputError(f"{where}: matrix_world has a singular matrix (zero scale?)")
             object.__setattr__(self, "matrix_world", m)
         else:
-            v = np.array(self.vertices, dtype=np.float64)
+            # float32 rows stay float32 (what Blender gives; 100k vertices × 250 frames is
+            # 300 MB so), without a copy
+            v = np.asarray(self.vertices)
+            if v.dtype not in (np.float32, np.float64):
+                try:
+                    v = v.astype(np.float64)
+                except (TypeError, ValueError):
+                    raise InputError(f"{where}: vertices must be numbers") from None
             if v.ndim != 3 or v.shape[0] != f or v.shape[2] != 3 or not np.all(np.isfinite(v)):
                 raise InputError(
                     f"{where}: vertices must be a finite ({f}, V, 3) array (world vertices per "
@@ -125,8 +132,8 @@ class Animation:
         or the animated vertices (V, 3) of a vertex animation (``local`` ignored)."""
         lo, hi, t = self._rows(frame)
         if self.vertices is not None:
-            a = self.vertices[lo]
-            return a.copy() if t == 0.0 else (1.0 - t) * a + t * self.vertices[hi]
+            a = self.vertices[lo].astype(np.float64)
+            return a if t == 0.0 else (1.0 - t) * a + t * self.vertices[hi]
         if local is None:
             raise InputError(f"{self.source}: a matrix animation needs the points it moves")
         pts = np.asarray(local, dtype=np.float64)

@@ -20,6 +20,12 @@ BOUNCE = 0.0
 STATIC_FRICTION = 0.5
 SELF_COLLISION = True
 
+# Goals (opd_core.scene.BodySpec): pulled towards the body's animation
+GOAL_DEFAULT = 0.0
+GOAL_STIFFNESS = 0.5
+GOAL_DAMPING = 0.0
+INHERIT_VELOCITY = True
+
 # Ground (opd_core.solver.settings)
 GROUND_HEIGHT = 0.0
 

@@ -59,6 +59,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from . import defaults as D
 from .errors import FileFormatError, InputError, OPDError
 from .skinning import SkinningSettings
 
@@ -190,10 +191,10 @@ class BodySpec:
     generator: Any = None
     pin_vertices: np.ndarray | None = None
     animation: Any = None
-    goal_weights: Any = 0.0
-    goal_stiffness: float = 0.5
-    goal_damping: float = 0.0
-    inherit_velocity: bool = True
+    goal_weights: Any = D.GOAL_DEFAULT
+    goal_stiffness: float = D.GOAL_STIFFNESS
+    goal_damping: float = D.GOAL_DAMPING
+    inherit_velocity: bool = D.INHERIT_VELOCITY
     graph: Any = None
     source: str = ""
 

@@ -120,3 +120,33 @@ def test_headless_script_bakes_shape_keys_on_the_old_keyframe_api(b34):
         err = np.abs(data["positions"][i] - key).max()
         assert err < 1e-5, f"frame {f}: the evaluated mesh is not shape key OPD.{f:05d} (off by {err})"
     assert np.abs(data["key_data"][-1] - data["key_data"][0]).max() > 1e-3, "nothing moved"
+
+
+ANIMATION_CHECKS = [
+    "goal_properties_reach_the_core",
+    "reading_tells_still_keyframed_and_deformed_objects_apart",
+    "goal_one_follows_keyframes",
+    "armature_body_plays_without_double_deformation",
+    "keyframed_cube_pushes_resting_ball",
+    "keyframed_velocity_is_inherited_headless",
+]
+
+
+@pytest.fixture(scope="module")
+def b34_animation(b34):
+    """Issue 17's checks (tests/blender_scripts/bpy_animation_checks.py) in Blender 3.4: the old
+    keyframe API, no ``position`` attribute (meshes read through ``to_mesh``), the modifier moved
+    by an operator."""
+    work = b34["work"] / "animation"
+    proc = _blender(["--python", str(harness.SCRIPTS / "bpy_animation_checks.py"), "--", str(work),
+                     "--package", "opd", *ANIMATION_CHECKS], b34["home"], timeout=1200)
+    result = harness.result_of(proc, "the animation checks in Blender 3.4")
+    assert result["version"][:2] == [3, 4], result["version"]
+    return result
+
+
+@pytest.mark.parametrize("name", ANIMATION_CHECKS)
+def test_animated_scene_in_blender_34(b34_animation, name):
+    got = b34_animation["checks"].get(name)
+    assert got is not None, f"check {name!r} did not run; ran: {sorted(b34_animation['checks'])}"
+    assert got["ok"], f"{name} failed:\n{got['detail']}"

@@ -2,7 +2,9 @@
 
 One child process (tests/blender_scripts/bpy_addon_checks.py) installs the extension with
 ``bpy.ops.extensions.package_install_files`` and runs every check on Suzanne; each test below
-asserts one of them, so a failure names what broke. Baking needs the core's bake (issue 4).
+asserts one of them, so a failure names what broke. Baking needs the core's bake (issue 4). The
+same process then runs the checks of simulation inside an animated scene (issue 17,
+tests/blender_scripts/bpy_animation_checks.py) in an empty file of their own.
 """
 
 from __future__ import annotations
@@ -79,9 +81,21 @@ def _assert(checks, name):
     "basis_made_by_opd_is_removed_by_free_bake",
     "several_bodies_and_parenting_bake_together",
     "collider_bakes_and_is_left_untouched",
+    "resting_soft_body_stays_on_the_ground",
     "panels_draw_existing_properties_and_operators",
     "headless_script_runs_in_bpy",
     "particles_survive_save_and_reload",
+    # simulation inside an animated scene (issue 17): tests/blender_scripts/bpy_animation_checks.py
+    "goal_properties_reach_the_core",
+    "reading_tells_still_keyframed_and_deformed_objects_apart",
+    "goal_one_follows_keyframes",
+    "goal_partial_lags_overshoots_settles",
+    "armature_body_plays_without_double_deformation",
+    "pins_follow_keyframes",
+    "keyframed_cube_pushes_resting_ball",
+    "armature_swung_paddle_pushes_resting_ball",
+    "box_rides_a_keyframed_platform",
+    "keyframed_velocity_is_inherited_headless",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

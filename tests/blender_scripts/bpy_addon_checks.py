@@ -152,6 +152,7 @@ def _defaults() -> str:
 
     solver, generator = env.core_module("solver"), env.core_module("generator")
     report = env.core_module("report")
+    body_spec = env.core_module("scene").BodySpec
     # (obj.opd or scene.opd, property, dataclass, field, Blender value per core value); a property
     # of 0 stands for the core's None ("derive it"). Friction sets static and dynamic alike.
     pairs = [
@@ -172,7 +173,15 @@ def _defaults() -> str:
         ("scene", "report_tolerance", report.ReportSettings, "tolerance_pct", 0.01),  # a fraction, not %
         ("scene", "report_max_substeps", report.ReportSettings, "max_substeps", 1.0),
         ("scene", "report_max_iterations", report.ReportSettings, "max_iterations", 1.0),
+        ("scene", "report_max_seconds_per_frame", report.ReportSettings, "max_seconds_per_frame", 1.0),
         ("scene", "report_frames", report.ReportSettings, "frames", 1.0),
+        # goals and inherited motion (issue 17): the body's own fields
+        ("object", "goal_default", body_spec, "goal_weights", 1.0),
+        ("object", "goal_stiffness", body_spec, "goal_stiffness", 1.0),
+        ("object", "goal_damping", body_spec, "goal_damping", 1.0),
+        ("object", "inherit_velocity", body_spec, "inherit_velocity", 1.0),
+        ("object", "initial_velocity", body_spec, "velocity", 1.0),
+        ("object", "initial_angular_velocity", body_spec, "angular_velocity", 1.0),
     ]
     def same(got: Any, want: Any) -> bool:
         if isinstance(want, bool) or isinstance(got, bool):
@@ -184,7 +193,7 @@ def _defaults() -> str:
     try:
         for owner, prop, cls, name, scale in pairs:
             value = getattr(fresh[owner].opd, prop)
-            got = list(value) if prop == "gravity" else [value]
+            got = list(value) if prop in ("gravity", "initial_velocity", "initial_angular_velocity") else [value]
             default = {f.name: f.default for f in dataclasses.fields(cls)}[name]
             if default is None:
                 want = [0]
@@ -426,11 +435,11 @@ def _decorated() -> str:
     return f"{len(entry)} entry points"
 
 
-def _generate_with_mesh_arrays(planted: Callable[[Any], Any]) -> tuple[str, set[str], list[Any]]:
-    """Run opd.generate with scene_build.mesh_arrays replaced: (bpy.ops error text, status and
+def _generate_with_check_mesh(planted: Callable[[Any], Any]) -> tuple[str, set[str], list[Any]]:
+    """Run opd.generate with scene_build.check_mesh replaced: (bpy.ops error text, status and
     reports of a direct call of the operator's execute)."""
-    original = scene_build.mesh_arrays
-    scene_build.mesh_arrays = planted
+    original = scene_build.check_mesh
+    scene_build.check_mesh = planted
     try:
         try:
             bpy.ops.opd.generate(objects="Suzanne")
@@ -447,7 +456,7 @@ def _generate_with_mesh_arrays(planted: Callable[[Any], Any]) -> tuple[str, set[
         except ValueError:
             status = {"RAISED"}
     finally:
-        scene_build.mesh_arrays = original
+        scene_build.check_mesh = original
     return message, status, reports
 
 
@@ -458,7 +467,7 @@ def _bug_surfaces() -> str:
     def planted(o: Any) -> Any:
         raise ValueError("planted bug")
 
-    message, status, reports = _generate_with_mesh_arrays(planted)
+    message, status, reports = _generate_with_check_mesh(planted)
     assert "Traceback" in message and "ValueError: planted bug" in message, message
     assert status == {"RAISED"} and reports == [], (status, reports)
     assert obj.opd.particle_count == count
@@ -472,7 +481,7 @@ def _user_error_reported() -> str:
     def planted(o: Any) -> Any:
         raise errors.InputError("the mesh is planted; fix it")
 
-    message, status, reports = _generate_with_mesh_arrays(planted)
+    message, status, reports = _generate_with_check_mesh(planted)
     assert message == "Error: Suzanne: the mesh is planted; fix it\n", message  # no traceback: a report
     assert status == {"CANCELLED"}, status
     assert reports == [(["ERROR"], "Suzanne: the mesh is planted; fix it")], reports
@@ -488,12 +497,49 @@ def _info() -> None:
 def _quality_report() -> str:
     s = scene.opd
     s.report_frames, s.report_max_substeps, s.report_max_iterations, s.report_tolerance = 4, 2, 1, 0.5
+    s.report_max_seconds_per_frame = 0.5  # the cost cap reaches the core's ReportSettings
+    report_job = importlib.import_module(f"{PKG}.report_job")
+    job = report_job.ReportJob(bpy.context, [obj])
+    assert abs(job.settings.max_seconds_per_frame - 0.5) < 1e-6, job.settings
+    # the status follows the core's progress lines (opd_core.report.run), the extension's too
+    phases = []
+    for line in ("reference 32s×1i and check 64s×1i, 4 frames, 300 particles",
+                 "reference's own error 0.1 % (converged)",
+                 "  1s×1i: 0.1 s (0.025 s per frame), worst RMS 30 %",
+                 "  2s×1i: 0.2 s (0.05 s per frame), worst RMS 9 %",
+                 "refining: reference 64s×1i and check 128s×1i",
+                 "reference's own error 0.05 % (converged)",
+                 "  2 runs measured again against 64s×1i",
+                 "extending: no run within 1 % yet (best 9 %); 4s×1i (about 0.1 s per frame), "
+                 "4s×2i (about 0.2 s per frame)",
+                 "  4s×1i: 0.4 s (0.1 s per frame), worst RMS 3 %"):
+        job._say(line)
+        phases.append(job.phase)
+    assert phases == ["Reference run", "Setting 1/2", "Setting 2/2", "Setting 2/2", "Reference run",
+                      "Reference run", "Reference run", "Extending: setting 3/4", "Extending: setting 4/4"], phases
+    assert job.status()[1] == 0.75, job.status()
     before = snapshot()
-    assert bpy.ops.opd.report(objects="Suzanne") == {"FINISHED"}
+    # the operator's own execute, with a stand-in for the operator that keeps its reports
+    reports: list[Any] = []
+    op = type("Op", (jobs_mod.ModalJob,), {"all": False, "objects": "Suzanne",
+                                           "_prepare": operators.OPD_OT_report._prepare,
+                                           "report": lambda self, kind, text: reports.append((sorted(kind), text))})()
+    assert operators.OPD_OT_report.execute(op, bpy.context) == {"FINISHED"}
     assert snapshot() == before, "the quality report changed the object"
     doc = json.loads(s.report_json)
     assert [r["label"] for r in doc["rows"]] == ["1s×1i", "2s×1i"], doc["rows"]
-    assert all(r["seconds"] > 0 and r["rms_worst_pct"] >= 0 for r in doc["rows"]), doc["rows"]
+    assert all(r["seconds"] > 0 and r["seconds_per_frame"] > 0 and r["rms_worst_pct"] >= 0
+               for r in doc["rows"]), doc["rows"]
+    with open(os.path.join(doc["folder"], "report.json"), encoding="utf-8") as f:
+        summary = json.load(f)["summary"]
+    assert abs(summary["max_seconds_per_frame"] - 0.5) < 1e-6, summary["max_seconds_per_frame"]
+    # the conclusion: in the panel's data and, as the operator's report, in the info log
+    conclusion = doc["conclusion"]
+    assert conclusion["kind"] in ("recommended", "none_within_cap", "not_converged"), conclusion
+    assert conclusion["text"] and "--max-seconds-per-frame" not in conclusion["text"], conclusion
+    kind = ["INFO"] if doc["recommendation"] else ["WARNING"]
+    prefix = "quality report: " if doc["recommendation"] else "warning: quality report: "
+    assert reports == [(kind, prefix + conclusion["text"])], (reports, conclusion)
     img = bpy.data.images.get("OPD Quality Report")
     assert img is not None and img.get("opd_created") and img.size[0] > 100, img
     assert bpy.ops.opd.report(objects="Suzanne") == {"FINISHED"}  # a second report replaces the image
@@ -503,7 +549,8 @@ def _quality_report() -> str:
         assert bpy.ops.opd.apply_recommendation() == {"FINISHED"}
         assert (s.substeps, s.iterations) == (doc["recommendation"]["substeps"], doc["recommendation"]["iterations"])
         s.substeps, s.iterations = old
-    return f"converged={doc['converged']} recommendation={doc['recommendation']}"
+    s.report_max_seconds_per_frame = type(s).bl_rna.properties["report_max_seconds_per_frame"].default
+    return f"converged={doc['converged']}; {reports[0][1]}"
 
 
 @check("free_bake_removes_exactly_opd_data")
@@ -632,6 +679,64 @@ def _collider() -> str:
         scene.frame_start, scene.frame_end = 1, 24
 
 
+@check("resting_soft_body_stays_on_the_ground")
+def _resting() -> str:
+    """Issue 16: a soft body at rest on the ground shows no visible sinking. An icosphere starts
+    1 cm above the scene's ground plane (raised, so its height must be the one used), settles
+    over 120 frames at the default substeps, and is baked by the operator; the lowest world
+    vertex of its evaluated mesh over the last ten frames is within 0.5 % of its size (the
+    bounding-box diagonal) of the ground, and at most 2 % above it (it rests)."""
+    s = scene.opd
+    props = type(s).bl_rna.properties
+    saved = (s.use_ground, s.ground_height, s.substeps, s.iterations, s.output, scene.frame_start, scene.frame_end)
+    ground, radius = 0.25, 0.3
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2, radius=radius, location=(0.0, 8.0, ground + radius + 0.01))
+    ball = bpy.context.object
+    ball.name = "Resting"
+    ball.opd.role = "SOFT_BODY"
+    ball.opd.stiffness = 0.3
+    ball.opd.num_candidate_centers = 200  # a small body: a bake of a few seconds
+    bpy.context.view_layer.update()
+    m = np.array(ball.matrix_world)
+    rest = convert.mesh_vertices(ball.data) @ m[:3, :3].T + m[:3, 3]
+    size = float(np.linalg.norm(np.ptp(rest, axis=0)))
+    s.use_ground, s.ground_height = True, ground
+    s.substeps, s.iterations = props["substeps"].default, props["iterations"].default
+    s.output = "SHAPE_KEYS"
+    scene.frame_start, scene.frame_end = 1, 120
+    try:
+        t = time.perf_counter()
+        assert bpy.ops.opd.bake(objects="Resting") == {"FINISHED"}
+        results["timings"]["resting_bake_120"] = time.perf_counter() - t
+        lowest = {}
+        for f in (1,) + tuple(range(111, 121)):
+            scene.frame_set(f)
+            ev = ball.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            mesh_ev = ev.to_mesh()
+            local = convert.get_positions(mesh_ev.vertices, len(mesh_ev.vertices)).astype(np.float64)
+            mw = np.array(ev.matrix_world)
+            ev.to_mesh_clear()
+            lowest[f] = float((local @ mw[:3, :3].T + mw[:3, 3])[:, 2].min()) - ground
+        assert abs(lowest[1] - 0.01) < 1e-4, f"frame 1 is not the rest shape 1 cm above the ground: {lowest[1]}"
+        last = {f: 100.0 * h / size for f, h in lowest.items() if f > 1}
+        sunk = {f: v for f, v in last.items() if v < -0.5}
+        floating = {f: v for f, v in last.items() if v > 2.0}
+        assert not sunk, f"lowest vertex below the ground by more than 0.5 % of the size {size:.3f} m: {sunk}"
+        assert not floating, f"the body does not rest on the ground (lowest vertex, % of its size): {floating}"
+        return (f"lowest vertex over frames 111-120: {min(last.values()):+.3f} .. {max(last.values()):+.3f} % "
+                f"of {size:.3f} m from the ground at z = {ground}; {ball.opd.particle_count} particles, "
+                f"bake {results['timings']['resting_bake_120']:.1f} s")
+    finally:
+        (s.use_ground, s.ground_height, s.substeps, s.iterations, s.output, scene.frame_start,
+         scene.frame_end) = saved
+        bpy.ops.opd.free_bake(objects="Resting")
+        bpy.ops.opd.clear_particles(objects="Resting")
+        mesh_data = ball.data
+        bpy.data.objects.remove(ball)
+        bpy.data.meshes.remove(mesh_data)
+        bpy.context.view_layer.objects.active = obj
+
+
 @check("panels_draw_existing_properties_and_operators")
 def _panels() -> str:
     panels = importlib.import_module(f"{PKG}.panels")
@@ -727,6 +832,25 @@ def _panels() -> str:
         busy = drawn[f"{kind}:cache"] + drawn[f"{kind}:particles"]
         assert "opd.bake" not in busy and "opd.cancel" in busy, busy
     assert "progress" in drawn["BAKE:cache"], drawn["BAKE:cache"]
+    # Goals and Pins: the pins, the goals, the motion the body starts with (issue 17)
+    goals = ["pin_group", "goal_default", "goal_group", "goal_stiffness", "goal_damping", "inherit_velocity",
+             "initial_velocity", "initial_angular_velocity"]
+    assert [c for c in drawn["SOFT_BODY:goals"] if c in goals] == goals, drawn["SOFT_BODY:goals"]
+    # the quality report's cost cap beside its other limits, and the last report's conclusion
+    # wrapped into lines that fit the Properties editor's default width
+    report_calls = drawn["SOFT_BODY:report"]
+    limits = ["report_max_substeps", "report_max_iterations", "report_max_seconds_per_frame"]
+    assert [c for c in report_calls if c in limits] == limits, report_calls
+    assert report_calls.index("report_max_seconds_per_frame") == report_calls.index("report_max_iterations") + 1
+    text = json.loads(scene.opd.report_json)["conclusion"]["text"]
+    labels = [c[len("label:"):] for c in report_calls if c.startswith("label:")]
+    first = next(k for k, line in enumerate(labels) if line and text.lower().startswith(line.lower()))
+    lines = [labels[first]]
+    while len(" ".join(lines)) < len(text):
+        lines.append(labels[first + len(lines)])
+    assert " ".join(lines).lower() == text.lower(), (lines, text)
+    widest = panels.CHAR_WIDTH_PX * max(len(line) for line in lines) + 44
+    assert len(lines) > 1 and widest <= panels.DEFAULT_REGION_WIDTH, (lines, widest)
     # every panel is registered in both places, scene panels carry the scene icon
     for topic in topics:
         for name in (f"OPD_PT_{topic.key}", f"OPD_PT_sidebar_{topic.key}"):
@@ -778,5 +902,10 @@ def _reload() -> str:
     assert job.reused == ["Suzanne"], (job.reused, job.to_generate)
     return f"{again.opd.particle_count} particles reused after reopening {os.path.basename(blend)}"
 
+
+# ------------------------------------------------------------------ simulation inside an animated scene
+import bpy_animation_checks  # noqa: E402  (beside this script)
+
+bpy_animation_checks.run(check, results, PKG, os.path.join(work, "animation"))
 
 finish()
