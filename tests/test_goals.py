@@ -330,3 +330,25 @@ def test_scene_file_animation_errors_name_the_key(tmp_path, lines, match):
     np.save(tmp_path / "short.npy", np.zeros(3))
     with pytest.raises(OPDError, match=match):
         Scene.load(write_scene(tmp_path, lines))
+
+
+def test_a_goal_looks_the_same_at_any_substeps(tmp_path):
+    """The partial goal's swing (lag and overshoot of the centre behind the animation) at 4,
+    8 and 16 substeps: the curves agree within 10 % of the swing, and closer the finer."""
+    verts, faces = ball_mesh()
+    frames = np.arange(1, 13, dtype=np.float64)
+    anim = keyframed(frames, lambda f: (min(f - 1.0, 6.0) / 12.0, 0.0, 0.5))
+    curves = []
+    for substeps in (4, 8, 16):
+        body = BodySpec("ball", verts, faces, animation=anim, goal_weights=0.3, goal_stiffness=0.3,
+                        goal_damping=0.2, material=Material(stiffness=0.2), inherit_velocity=False,
+                        generator=GeneratorSettings(num_candidate_centers=40))
+        scene = Scene(SolverSettings(substeps=substeps, gravity=(0.0, 0.0, 0.0)), (body,),
+                      frame_start=1, frame_end=36)
+        result = bake(scene, tmp_path / str(substeps))
+        x = np.load(result.particles_npz, allow_pickle=False)["x"].mean(axis=1)[:, 0]
+        curves.append(x - np.array([min(f - 1.0, 6.0) / 12.0 for f in range(1, 37)]))
+    swing = np.abs(curves[2]).max()
+    d48, d816 = np.abs(curves[0] - curves[1]).max(), np.abs(curves[1] - curves[2]).max()
+    assert swing > 0.02  # it does swing (the centre lags by cm)
+    assert d816 < d48 and d816 < 0.1 * swing, (d48, d816, swing)
