@@ -114,6 +114,8 @@ class BakeJob:
         self.first_progress: float | None = None
         self.phase = "preparing"
         self.phase_started = self.started
+        #: every phase the job went through, in order (a phase can be over between two redraws)
+        self.phases = ["preparing"]
         self.generating = ""
         self.stale_removed = workdirs.clean_stale()  # folders of bakes a crash left behind
         self.workdir = workdirs.make()
@@ -123,6 +125,7 @@ class BakeJob:
     # worker side: no bpy here ------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
         self.phase, self.phase_started = phase, time.perf_counter()
+        self.phases.append(phase)
 
     def _progress(self, frame: int, total: int, elapsed: float, remaining: float) -> None:
         now = time.perf_counter()
