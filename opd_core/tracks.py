@@ -58,6 +58,7 @@ class ParticleTrack:
     def __init__(self, animation: Animation, particles: np.ndarray, bounds: np.ndarray,
                  rest_vertices: np.ndarray, frame_start: float, fps: float) -> None:
         self.animation = animation
+        self._frames: dict[float, np.ndarray] = {}  # at_frame of the last few frames
         self.frame_start = float(frame_start)
         self.fps = float(fps)
         x = np.ascontiguousarray(particles, dtype=np.float64)
@@ -134,7 +135,7 @@ class ParticleTrack:
         return (1.0 - frac) * a + frac * self._cached(float(lo + 1))
 
     def _cached(self, frame: float) -> np.ndarray:
-        cache = self.__dict__.setdefault("_frames", {})
+        cache = self._frames
         if frame not in cache:
             if len(cache) > 3:
                 cache.pop(min(cache))

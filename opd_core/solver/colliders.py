@@ -241,6 +241,37 @@ def _tcell(coordinate, inv_cell):
 
 
 @kernel
+def nearest_triangle(px, py, pz, reach, grid):
+    """(k, c): the triangle of ``grid`` nearest to p within ``reach`` and its closest point c
+    (k = −1 if none); ties go to the lower index, so the result does not depend on the order
+    of the grid's entries."""
+    tris = grid.tris
+    inv_cell = grid.inv_cell
+    mask = grid.mask
+    starts = grid.starts
+    entries = grid.entries
+    lo0, hi0 = _tcell(px - reach, inv_cell), _tcell(px + reach, inv_cell)
+    lo1, hi1 = _tcell(py - reach, inv_cell), _tcell(py + reach, inv_cell)
+    lo2, hi2 = _tcell(pz - reach, inv_cell), _tcell(pz + reach, inv_cell)
+    best = reach * reach
+    found = -1
+    bx, by, bz = 0.0, 0.0, 0.0
+    for c0 in range(lo0, hi0 + 1):
+        for c1 in range(lo1, hi1 + 1):
+            for c2 in range(lo2, hi2 + 1):
+                key = ((c0 * 73856093) ^ (c1 * 19349663) ^ (c2 * 83492791)) & mask
+                for e in range(starts[key], starts[key + 1]):
+                    k = entries[e]
+                    cx, cy, cz = closest_on_triangle(px, py, pz, tris, k)
+                    d2 = (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2
+                    if d2 < best or (d2 == best and found >= 0 and k < found):
+                        best = d2
+                        found = k
+                        bx, by, bz = cx, cy, cz
+    return found, bx, by, bz
+
+
+@kernel
 def _point_on_moved(t, t1, k, cx, cy, cz):
     """The point of triangle k of ``t1`` (T, 9) with the barycentric coordinates that the point
     c has on triangle k of ``t``: where a point of a moving triangle went."""
@@ -281,10 +312,6 @@ def collider_planes(x, p, inv_m, bound, margin, grid, tris_end, planes):
     tri_open = grid.open
     tri_mu_s = grid.mu_s
     tri_mu_k = grid.mu_k
-    inv_cell = grid.inv_cell
-    mask = grid.mask
-    starts = grid.starts
-    entries = grid.entries
     plane = planes.plane
     mu = planes.mu
     motion = planes.motion
@@ -299,24 +326,7 @@ def collider_planes(x, p, inv_m, bound, margin, grid, tris_end, planes):
         reach = bound[i] + math.sqrt(mx * mx + my * my + mz * mz) + margin
         if not math.isfinite(reach + xi0 + xi1 + xi2):
             continue
-        lo0, hi0 = _tcell(xi0 - reach, inv_cell), _tcell(xi0 + reach, inv_cell)
-        lo1, hi1 = _tcell(xi1 - reach, inv_cell), _tcell(xi1 + reach, inv_cell)
-        lo2, hi2 = _tcell(xi2 - reach, inv_cell), _tcell(xi2 + reach, inv_cell)
-        best = reach * reach
-        found = -1
-        bx, by, bz = 0.0, 0.0, 0.0
-        for c0 in range(lo0, hi0 + 1):
-            for c1 in range(lo1, hi1 + 1):
-                for c2 in range(lo2, hi2 + 1):
-                    key = ((c0 * 73856093) ^ (c1 * 19349663) ^ (c2 * 83492791)) & mask
-                    for e in range(starts[key], starts[key + 1]):
-                        k = entries[e]
-                        cx, cy, cz = closest_on_triangle(xi0, xi1, xi2, tris, k)
-                        d2 = (xi0 - cx) ** 2 + (xi1 - cy) ** 2 + (xi2 - cz) ** 2
-                        if d2 < best or (d2 == best and found >= 0 and k < found):
-                            best = d2
-                            found = k
-                            bx, by, bz = cx, cy, cz
+        found, bx, by, bz = nearest_triangle(xi0, xi1, xi2, reach, grid)
         if found < 0:
             continue
         dx, dy, dz = xi0 - bx, xi1 - by, xi2 - bz
@@ -420,35 +430,13 @@ def keep_points_out(points, sides, reach, grid):
     its nearest triangle within ``reach``: what the skinned mesh of a soft body shows where its
     particles touch a collider (their ellipsoids stay out, but between the particles the surface
     bulges up to a dimple's depth past them)."""
-    tris = grid.tris
     normals = grid.normals
     tri_open = grid.open
-    inv_cell = grid.inv_cell
-    mask = grid.mask
-    starts = grid.starts
-    entries = grid.entries
     for i in prange(points.shape[0]):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         if not math.isfinite(px + py + pz):
             continue
-        lo0, hi0 = _tcell(px - reach, inv_cell), _tcell(px + reach, inv_cell)
-        lo1, hi1 = _tcell(py - reach, inv_cell), _tcell(py + reach, inv_cell)
-        lo2, hi2 = _tcell(pz - reach, inv_cell), _tcell(pz + reach, inv_cell)
-        best = reach * reach
-        found = -1
-        bx, by, bz = 0.0, 0.0, 0.0
-        for c0 in range(lo0, hi0 + 1):
-            for c1 in range(lo1, hi1 + 1):
-                for c2 in range(lo2, hi2 + 1):
-                    key = ((c0 * 73856093) ^ (c1 * 19349663) ^ (c2 * 83492791)) & mask
-                    for e in range(starts[key], starts[key + 1]):
-                        k = entries[e]
-                        cx, cy, cz = closest_on_triangle(px, py, pz, tris, k)
-                        d2 = (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2
-                        if d2 < best or (d2 == best and found >= 0 and k < found):
-                            best = d2
-                            found = k
-                            bx, by, bz = cx, cy, cz
+        found, bx, by, bz = nearest_triangle(px, py, pz, reach, grid)
         if found < 0:
             continue
         fx, fy, fz = normals[found, 0], normals[found, 1], normals[found, 2]
