@@ -19,6 +19,11 @@ DAMPING = 0.05
 BOUNCE = 0.0
 STATIC_FRICTION = 0.5
 SELF_COLLISION = True
+# Plasticity and fracture (Material): off unless a body sets plastic_yield or break_strain
+PLASTIC_YIELD = 0.0
+PLASTIC_CREEP = 0.5
+PLASTIC_MAX = 0.5
+BREAK_STRAIN = 0.0
 
 # Goals (opd_core.scene.BodySpec): pulled towards the body's animation
 GOAL_DEFAULT = 0.0

@@ -116,6 +116,17 @@ class Material:
     self_collision : bool
         Contacts between non-neighbouring particles of the same body. Has no effect at
         stiffness 1 (a rigid body cannot touch itself).
+    plastic_yield : float >= 0
+        Strain (dimensionless: 0.05 = 5 %) of a cluster beyond which it flows and its rest shape
+        changes for good; 0 = elastic (the default, and plasticity is neither compiled nor run).
+    plastic_creep : float in [0, 1]
+        How fast strain beyond the yield becomes permanent: the fraction per reference step T
+        (exact exponentials, so the same at any substeps); 1 makes it permanent at once.
+    plastic_max : float > 0
+        The largest permanent strain; at least ``plastic_yield``.
+    break_strain : float >= 0
+        Strain of a graph edge (change of its length over its rest length) at which it breaks
+        for good; 0 = never (the default, and fracture is neither compiled nor run).
     """
 
     stiffness: float = D.STIFFNESS
@@ -124,6 +135,10 @@ class Material:
     static_friction: float = D.STATIC_FRICTION
     dynamic_friction: float = 0.4
     self_collision: bool = D.SELF_COLLISION
+    plastic_yield: float = D.PLASTIC_YIELD
+    plastic_creep: float = D.PLASTIC_CREEP
+    plastic_max: float = D.PLASTIC_MAX
+    break_strain: float = D.BREAK_STRAIN
 
     def __post_init__(self) -> None:
         w = "material"
@@ -140,10 +155,31 @@ class Material:
                            V.non_negative("dynamic_friction", self.dynamic_friction, "", w))
         if not isinstance(self.self_collision, bool):
             raise InputError(f"{w}: self_collision = {self.self_collision!r} must be True or False")
+        object.__setattr__(self, "plastic_yield", V.non_negative(
+            "plastic_yield", self.plastic_yield, "", w, "0 is elastic; 0.05 flows beyond 5 % strain"))
+        object.__setattr__(self, "plastic_creep", V.in_range(
+            "plastic_creep", self.plastic_creep, 0.0, 1.0, w, "1 makes strain beyond the yield permanent at once"))
+        object.__setattr__(self, "plastic_max", V.non_negative("plastic_max", self.plastic_max, "", w))
+        if self.plastic_yield > 0.0 and self.plastic_max < self.plastic_yield:
+            raise InputError(
+                f"{w}: plastic_max = {self.plastic_max!r} is below plastic_yield = {self.plastic_yield!r}; "
+                f"the largest permanent strain must be at least the yield (e.g. plastic_max = "
+                f"{max(2.0 * self.plastic_yield, D.PLASTIC_MAX):g})")
+        object.__setattr__(self, "break_strain", V.non_negative(
+            "break_strain", self.break_strain, "", w, "0 never breaks; 0.1 breaks an edge stretched 10 %"))
 
     @property
     def rigid(self) -> bool:
         return self.stiffness >= 1.0
+
+    @property
+    def plastic(self) -> bool:
+        """Whether the rest shape can flow (a rigid body cannot deform, so it never flows)."""
+        return self.plastic_yield > 0.0 and self.plastic_creep > 0.0 and not self.rigid
+
+    @property
+    def breakable(self) -> bool:
+        return self.break_strain > 0.0
 
 
 @dataclass(frozen=True)
