@@ -160,6 +160,44 @@ def test_report_files(small_report):
         assert r["cost"] == doc["summary"]["particles"] * r["substeps"] * r["iterations"] * 8
 
 
+def test_the_report_says_what_each_stage_costs_per_frame(small_report):
+    """report.json's stage_costs: the stages the scene runs (and only those), at the
+    recommended setting, each a non-negative share of the solver's time per frame."""
+    out, result = small_report
+    doc = json.loads((out / "report.json").read_text())
+    costs = doc["stage_costs"]
+    assert costs == result.stage_costs
+    assert costs["setting"] == (result.recommendation or result.conclusion["closest"])["label"]
+    names = list(costs["seconds_per_frame"])
+    assert names[0] == "prediction" and names[-1] == "velocity_update"
+    assert "soft_shape_matching" in names and "plane_contacts(ground, friction)" in names
+    assert not any(n.startswith(("rigid", "goals", "pins")) for n in names)
+    assert costs["frames"] == 7  # frames after the first (the rest pose), all done
+    shares = np.array(list(costs["seconds_per_frame"].values()))
+    assert np.all(shares >= 0.0) and shares.sum() <= costs["total_seconds_per_frame"] * 1.01
+    assert shares.sum() > 0.5 * costs["total_seconds_per_frame"]  # the stages are where time goes
+
+
+def test_timed_stages_give_the_same_bits_as_untimed():
+    """Timing the stages (the report's cost run) changes nothing in the simulation."""
+    from opd_core.bake import prepare
+    from opd_core.solver import Simulator
+
+    prepared = prepare(_small_scene().with_overrides(frames=4))
+    runs = []
+    for timed in (False, True):
+        sim = Simulator(prepared.model, prepared.scene.solver)
+        if timed:
+            seconds = sim.time_stages()
+        state = prepared.rest_state()
+        for frame in range(1, 4):
+            sim.step(state, frame)
+        runs.append(state.x.copy())
+    assert np.array_equal(runs[0], runs[1])
+    assert set(seconds) == {"prediction", "velocity_update", *sim.stage_names()}
+    assert all(v > 0.0 for v in seconds.values())
+
+
 def test_errors_fall_as_substeps_get_finer(small_report):
     _, result = small_report
     assert result.converged, result.reference

@@ -48,6 +48,7 @@ from .grid import (MAX_REFERENCE_SUBSTEPS, SolverSetting, equal_cost_groups, ref
 from .metrics import observed_order, pareto_front
 from .plot import write_plot
 from .runner import PreparedScene, RunResult, frame_errors, prepare_scene, run_setting
+from .stage_costs import cost_line, measure_stage_costs
 
 
 #: Times an unconverged reference is made twice as fine before the report gives up on it
@@ -137,6 +138,17 @@ class ReportResult:
     paths: dict[str, Path] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     conclusion: dict[str, Any] = field(default_factory=dict)
+    stage_costs: dict[str, Any] = field(default_factory=dict)
+
+
+def _cost_setting(rows: list[dict[str, Any]], recommendation: dict[str, Any] | None,
+                  conclusion: dict[str, Any], ref: "_Reference") -> SolverSetting:
+    """The setting whose stage costs the report shows: the recommended one, else the closest
+    within the cap, else the reference."""
+    chosen = recommendation or conclusion.get("closest")
+    if chosen:
+        return SolverSetting(int(chosen["substeps"]), int(chosen["iterations"]))
+    return ref.setting
 
 
 class _Reference:
@@ -295,6 +307,8 @@ def run_report(
         r["recommended"] = recommendation is not None and r["label"] == recommendation["label"]
     conclusion = _conclusion(rows, recommendation, ref, settings, stopped)
     say(conclusion["text"])
+    costs = measure_stage_costs(prepared.scene, _cost_setting(rows, recommendation, conclusion, ref))
+    say(cost_line(costs))
     grid_one_iter = [r for r in rows if r["iterations"] == 1 and r["phase"] == "grid"]
     order = observed_order(np.array([r["substeps"] for r in grid_one_iter]),
                            np.array([r["rms_worst_pct"] for r in grid_one_iter]))
@@ -314,7 +328,8 @@ def run_report(
         "created_unix": time.time(),
     }
     result = ReportResult(rows=rows, reference=ref.info(), recommendation=recommendation,
-                          converged=ref.converged, summary=summary, conclusion=conclusion)
+                          converged=ref.converged, summary=summary, conclusion=conclusion,
+                          stage_costs=costs)
     result.paths = write_report(out, result, front)
     return result
 
@@ -443,6 +458,7 @@ def write_report(out: Path, result: ReportResult, front: np.ndarray) -> dict[str
         "converged": result.converged,
         "recommendation": result.recommendation,
         "conclusion": result.conclusion,
+        "stage_costs": result.stage_costs,
         "runs": result.rows,
     }
     paths = {"json": out / "report.json", "csv": out / "report.csv", "png": out / "report.png"}

@@ -95,11 +95,22 @@ class Simulator:
         self.prediction = Prediction(model, s, self.work)
         self.stages = tuple(kind(model, s, self.work) for kind in kinds)
         self._soft = next((st for st in self.stages if isinstance(st, SoftShapeMatching)), None)
+        #: seconds spent in each stage since :meth:`time_stages` (None: not timed)
+        self.stage_seconds: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ public
     def stage_names(self) -> list[str]:
         """The stages this model runs, in order, with their options."""
         return [stage.label() for stage in self.stages]
+
+    def time_stages(self) -> dict[str, float]:
+        """Time every stage from now on (for the quality report's cost lines): returns the dict
+        that accumulates the wall seconds of each stage, by :meth:`stage_names` label, with
+        ``prediction`` and ``velocity_update`` (v = (p − x)/h) besides. Timing adds two clock
+        reads per hook; an untimed simulator runs exactly as before."""
+        self.stage_seconds = {"prediction": 0.0, "velocity_update": 0.0,
+                              **{stage.label(): 0.0 for stage in self.stages}}
+        return self.stage_seconds
 
     def compile(self) -> float:
         """JIT (or load from the cache) the kernels of the stages this model uses; seconds."""
@@ -141,6 +152,8 @@ class Simulator:
         return self._stats(frame)
 
     def _substep(self, t: float) -> None:
+        if self.stage_seconds is not None:
+            return self._timed_substep(t, self.stage_seconds)
         work = self.work
         work.begin_substep(t)                      # 1. shapes at the start, then predict
         self.prediction.predict(work)
@@ -152,6 +165,32 @@ class Simulator:
         work.update_velocities()                   # 4. v = (p − x)/h, then velocity passes
         for stage in self.stages:
             stage.velocities(work)
+
+    def _timed_substep(self, t: float, seconds: dict[str, float]) -> None:
+        """:meth:`_substep` with each stage's hooks timed into ``seconds``."""
+        clock = time.perf_counter
+        work = self.work
+        labels = [stage.label() for stage in self.stages]
+        t0 = clock()
+        work.begin_substep(t)
+        self.prediction.predict(work)
+        seconds["prediction"] += clock() - t0
+        for stage, label in zip(self.stages, labels):
+            t0 = clock()
+            stage.prepare(work)
+            seconds[label] = seconds.get(label, 0.0) + clock() - t0
+        for iteration in range(self.settings.iterations):
+            for stage, label in zip(self.stages, labels):
+                t0 = clock()
+                stage.project(work, iteration)
+                seconds[label] += clock() - t0
+        t0 = clock()
+        work.update_velocities()
+        seconds["velocity_update"] += clock() - t0
+        for stage, label in zip(self.stages, labels):
+            t0 = clock()
+            stage.velocities(work)
+            seconds[label] += clock() - t0
 
     def _stats(self, frame: int) -> StepStats:
         work, s = self.work, self.settings
