@@ -85,9 +85,10 @@ NORMAL_ITERATIONS = 4
 #: Above this many bodies every particle is searched (the per-body boxes cost more than they save).
 MAX_BOXED_BODIES = 64
 
-HashGrid = namedtuple("HashGrid", "cells keys starts order mask")
+HashGrid = namedtuple("HashGrid", "cells keys starts order mask fill")
 HashGrid.__doc__ = """Counting-sorted spatial hash of the particles: integer cell (N, 3), hashed key
-(N,), bucket starts (T+1,), particles in bucket order (N,) and the table mask T − 1."""
+(N,), bucket starts (T+1,), particles in bucket order (N,), the table mask T − 1, and the
+counting sort's fill cursors (T,) (a buffer, so that building the grid allocates nothing)."""
 
 SearchParticles = namedtuple("SearchParticles", "bound body self_collision inv_m")
 SearchParticles.__doc__ = """What the search knows of each particle (N,): bounding radius, body,
@@ -185,6 +186,7 @@ def build_grid(x, inv_cell, grid):
     starts = grid.starts
     order = grid.order
     mask = grid.mask
+    fill = grid.fill
     n = x.shape[0]
     for k in range(starts.shape[0]):
         starts[k] = 0
@@ -200,7 +202,8 @@ def build_grid(x, inv_cell, grid):
         starts[key + 1] += 1
     for k in range(1, starts.shape[0]):
         starts[k] += starts[k - 1]
-    fill = starts[:-1].copy()
+    for k in range(fill.shape[0]):
+        fill[k] = starts[k]
     for i in range(n):
         key = keys[i]
         order[fill[key]] = i
@@ -664,7 +667,7 @@ class PairSearch(Stage):
         table = 1 << max(4, int(math.ceil(math.log2(2 * n))))
         self.grid = HashGrid(np.zeros((n, 3), dtype=np.int64), np.zeros(n, dtype=np.int64),
                              np.zeros(table + 1, dtype=np.int64), np.zeros(n, dtype=np.int64),
-                             table - 1)
+                             table - 1, np.zeros(table, dtype=np.int64))
         self.margin = CONTACT_MARGIN * float(model.bound_s.mean())
         self.active = np.zeros(n, dtype=np.bool_)
         self.body_boxes = np.zeros((nb, 6))

@@ -76,6 +76,9 @@ class Workspace:
         #: pair contacts a full table dropped in this step (the search adds to it)
         self.dropped_contacts = 0
         self._q_rest_conj_first = quat_conjugate_np(model.q_rest_s[model.body_ptr_s[:-1]])
+        # m x of the mass centres in :meth:`load`, in buffers of its own (a step allocates nothing)
+        self._mass_3 = np.repeat(model.m_s[:, None], 3, axis=1)
+        self._weighted_x = z((n, 3))
 
     def load(self, state) -> None:
         """Copy ``state`` (input order) in; body poses from it (mass centres, orientations)."""
@@ -87,8 +90,8 @@ class Workspace:
             # body pose T = mass centre (the image of the rest mass centre); the rotation is
             # warm-started from the predicted orientations in every substep
             first = model.body_ptr_s[:-1]
-            w = model.m_s
-            self.poses.centre[:] = (np.add.reduceat(w[:, None] * self.x, first, axis=0)
+            np.multiply(self._mass_3, self.x, out=self._weighted_x)
+            self.poses.centre[:] = (np.add.reduceat(self._weighted_x, first, axis=0)
                                     / model.body_mass[:, None])
             self.body_orientations(self.q, self.poses.quat)
 

@@ -11,6 +11,8 @@ only at a rate ∝ 1/k² (a Jacobi smoother), so large bodies sagged at any stif
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import shape_matching as SM
@@ -48,11 +50,14 @@ class SoftShapeMatching(Stage):
                               zip(model.stiffness_s, model.body_reference_step[model.body_s])])
         self.moments = z((n, 9))
         self.moments_m = z((n, 9))
-        self.cluster_count = (np.diff(model.nbr_ptr_s) + 1.0)[:, None]
+        # (n, 9), not (n, 1): a broadcast operand makes numpy buffer a copy of ``moments``
+        self.cluster_count = np.repeat((np.diff(model.nbr_ptr_s) + 1.0)[:, None], 9, axis=1)
         self.body_ellipsoids = z((nb, 3, 3))
         self.centre, self.rot, self.quat = z((n, 3)), z((n, 9)), z((n, 4))
         self.lam = z((n, 3))
         self.residual = z(n)
+        self.soft_index = np.flatnonzero(model.soft_s)
+        self.soft_residual = z(self.soft_index.shape[0])
         self.body_soft = ~model.body_rigid
         self.chunk_sums = z((model.chunk_start.shape[0], SM.NSUM))
 
@@ -87,5 +92,5 @@ class SoftShapeMatching(Stage):
 
     def shape_residual(self) -> float:
         """RMS distance of the soft particles to their goals in the last iteration (m)."""
-        r = self.residual[self.model.soft_s]
-        return float(np.sqrt(np.mean(r * r)))
+        r = np.take(self.residual, self.soft_index, out=self.soft_residual, mode="clip")  # (no temporaries:
+        return math.sqrt(float(np.dot(r, r)) / r.shape[0]) if r.shape[0] else 0.0  # a step allocates nothing)
