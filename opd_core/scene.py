@@ -21,6 +21,8 @@ A scene file (``tomllib``) describes what the Blender add-on describes from its 
     scale = 1.0              # one number or three
     velocity = [0, 0, 0]     # m/s, world
     angular_velocity = [0, 0, 0]   # rad/s, world
+    preset = "rubber"        # optional: rubber, jelly, flesh, wood, metal, clay or glass (opd_core.presets)
+                             # sets the material keys and density; keys given here override it
     stiffness = 1.0          # and every other Material field; friction = sets static and dynamic
     density = 1000.0         # kg/m³ (goes to the generator, which computes the masses)
     pin_vertices = [0, 1]    # optional: vertices held in place (to the animation, if any)
@@ -452,7 +454,7 @@ _FRAME_KEYS = ("frames", "frame_start", "frame_end")
 _TRANSFORM_KEYS = ("location", "rotation", "scale")
 _GOAL_KEYS = ("goal_weights", "goal_stiffness", "goal_damping", "inherit_velocity")
 _BODY_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "velocity", "angular_velocity", "pin_vertices",
-              "density", "friction", "generator", "animation", *_GOAL_KEYS)
+              "density", "friction", "generator", "animation", *_GOAL_KEYS, "preset")
 _COLLIDER_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "static_friction", "dynamic_friction", "friction",
                   "animation")
 
@@ -639,7 +641,15 @@ def _body(scene_path: Path, index: int, table: Any, names: set[str]):
     names.add(name.lower())
     matrix = _transform(where, table)
 
-    mat_values = {k: table[k] for k in mat_fields if k in table}
+    # a preset's values first (opd_core.presets), then the keys the table gives itself
+    preset: dict[str, float] = {}
+    mat_values: dict[str, Any] = {}
+    if "preset" in table:
+        from .presets import material_fields, preset_values
+
+        preset = preset_values(table["preset"], str(where))
+        mat_values.update((k, v) for k, v in material_fields(table["preset"]).items() if k in mat_fields)
+    mat_values.update((k, table[k]) for k in mat_fields if k in table)
     if "friction" in table:
         fr = _number(where, "friction", table["friction"])
         for key in ("static_friction", "dynamic_friction"):
@@ -654,6 +664,8 @@ def _body(scene_path: Path, index: int, table: Any, names: set[str]):
         if "density" in gen_table:
             raise where.error("density", "is given twice (in [[body]] and [body.generator]); keep one")
         gen_table["density"] = table["density"]
+    elif "density" in preset and "density" not in gen_table:
+        gen_table["density"] = preset["density"]
     generator, _ = _settings(_Where(scene_path, f"body {index} {name!r} generator"), GeneratorSettings, gen_table)
 
     pins = None

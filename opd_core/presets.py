@@ -1,0 +1,122 @@
+"""Material presets: one table of what ``preset = "clay"`` (a scene file's ``[[body]]``) and the
+add-on's ``obj.opd.preset`` fill in.
+
+Each preset sets every material field a body has — ``stiffness``, ``damping``, ``bounce``,
+``friction`` (static and dynamic alike, as the add-on's one Friction does, so a preset bakes the
+same from a scene file and from Blender), ``plastic_yield``, ``plastic_creep``, ``plastic_max``,
+``break_strain`` — and ``density`` (kg/m³, the generator's). Keys given next to the preset
+override its values.
+
+Why one value per preset serves a 5 cm and a 5 m object alike: none of these numbers is a length
+or a time. Stiffness and damping are defined per reference step T ∝ √L of the body's own size L
+(:mod:`opd_core.solver.settings`: the Froude time scale √(L/g)), creep likewise; yield and break
+strains, bounce and friction are dimensionless. A body scaled by k with its frames scaled by √k
+therefore moves alike (``tests/test_presets.py`` drops each preset at 5 cm and 5 m and compares).
+Density only weighs one body against another (a metal ball sinks into jelly, a wooden one less).
+
+The numbers (sag at rest about 5.5·10⁻³ (1 − s)/s of the size at stiffness s, see settings):
+
+======  =========  =======  ======  ========  =======  ===========================================
+preset  stiffness  damping  bounce  friction  density  plasticity / fracture
+======  =========  =======  ======  ========  =======  ===========================================
+rubber  0.6        0.02     0.8     1.0       1100     elastic
+jelly   0.05       0.01     0.2     0.4       1050     elastic (sags ~10 %, wobbles long)
+flesh   0.2        0.4      0.05    0.8       1060     elastic, wobble damped at once
+wood    0.97       0.1      0.4     0.5       600      breaks beyond 10 % strain
+metal   0.995      0.1      0.3     0.4       7850     dents: flows beyond 2 %, up to 20 %
+clay    0.3        0.5      0.0     0.9       1800     flows beyond 3 % (its sag at rest is ~1.3 %)
+glass   0.99       0.05     0.3     0.4       2500     brittle: breaks beyond 1 % strain
+======  =========  =======  ======  ========  =======  ===========================================
+
+Metal, wood and glass are stiff but not rigid (stiffness 1 is a rigid body, which can neither
+flow nor break). Plastic and breakable presets only show their flow and fracture where the solver
+has those stages; elsewhere they bake as the elastic material with the same stiffness.
+
+Like :mod:`.defaults` this module imports nothing but :mod:`.defaults` and :mod:`.errors`
+(no numpy): the add-on defines ``obj.opd.preset`` when it is enabled, before numpy is unpacked.
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+from . import defaults as D
+from .errors import InputError
+
+#: The material keys a preset sets (the scene file's and the add-on's names), then density.
+MATERIAL_KEYS = ("stiffness", "damping", "bounce", "friction",
+                 "plastic_yield", "plastic_creep", "plastic_max", "break_strain")
+KEYS = MATERIAL_KEYS + ("density",)
+
+_ELASTIC = {"plastic_yield": D.PLASTIC_YIELD, "plastic_creep": D.PLASTIC_CREEP,
+            "plastic_max": D.PLASTIC_MAX, "break_strain": D.BREAK_STRAIN}
+
+
+def _preset(label: str, description: str, **values: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"label": label, "description": description, **_ELASTIC, **values}
+    missing = [k for k in KEYS if k not in out]
+    if missing:  # a table edit that forgot a key fails on import, not in a bake
+        raise AssertionError(f"preset {label!r} lacks {missing}")
+    return out
+
+
+#: name → {label, description, and every key of ``KEYS``}, in the add-on's menu order.
+PRESETS: dict[str, dict[str, Any]] = {
+    "rubber": _preset(
+        "Rubber", "Springy and bouncy, grips well",
+        stiffness=0.6, damping=0.02, bounce=0.8, friction=1.0, density=1100.0),
+    "jelly": _preset(
+        "Jelly", "Very soft: sags under its own weight and wobbles for long",
+        stiffness=0.05, damping=0.01, bounce=0.2, friction=0.4, density=1050.0),
+    "flesh": _preset(
+        "Flesh", "Soft and heavily damped: squashes on impact, settles without wobbling",
+        stiffness=0.2, damping=0.4, bounce=0.05, friction=0.8, density=1060.0),
+    "wood": _preset(
+        "Wood", "Stiff and light; breaks when bent hard (beyond 10 % strain)",
+        stiffness=0.97, damping=0.1, bounce=0.4, friction=0.5, density=600.0, break_strain=0.1),
+    "metal": _preset(
+        "Metal", "Near-rigid and heavy; dents for good when hit hard (flows beyond 2 % strain)",
+        stiffness=0.995, damping=0.1, bounce=0.3, friction=0.4, density=7850.0,
+        plastic_yield=0.02, plastic_creep=0.3, plastic_max=0.2),
+    "clay": _preset(
+        "Clay", "Soft and plastic: keeps the dents of impacts (flows beyond 3 % strain), no bounce",
+        stiffness=0.3, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
+        plastic_yield=0.03, plastic_creep=0.8, plastic_max=0.5),
+    "glass": _preset(
+        "Glass", "Brittle: near-rigid, shatters beyond 1 % strain",
+        stiffness=0.99, damping=0.05, bounce=0.3, friction=0.4, density=2500.0, break_strain=0.01),
+}
+
+#: The preset names, lowercase, in the add-on's menu order.
+NAMES = tuple(PRESETS)
+
+
+def preset_values(name: Any, where: str = "") -> dict[str, float]:
+    """The keys of ``KEYS`` (scene-file names) that preset ``name`` sets.
+
+    Raises :class:`~opd_core.errors.InputError` naming ``preset``, the value and the choices
+    when ``name`` is not one of ``NAMES`` (``where`` prefixes the message, e.g. the file and
+    table).
+    """
+    label = f"{where}: preset" if where else "preset"
+    choices = ", ".join(repr(n) for n in NAMES)
+    if not isinstance(name, str):
+        raise InputError(f"{label} = {name!r} is a {type(name).__name__}, not a preset name; "
+                         f"give one of {choices}")
+    if name not in PRESETS:
+        close = difflib.get_close_matches(name.lower(), NAMES, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise InputError(f"{label} = {name!r} is not a preset; {hint}choose one of {choices} "
+                         f"(lowercase), or leave preset out and give the material keys")
+    p = PRESETS[name]
+    return {k: float(p[k]) for k in KEYS}
+
+
+def material_fields(name: Any, where: str = "") -> dict[str, float]:
+    """Preset ``name`` as keyword arguments of :class:`~opd_core.solver.Material` (friction
+    becomes ``static_friction`` and ``dynamic_friction``); density is not among them."""
+    values = preset_values(name, where)
+    out = {k: values[k] for k in MATERIAL_KEYS if k != "friction"}
+    out["static_friction"] = out["dynamic_friction"] = values["friction"]
+    return out
