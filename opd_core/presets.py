@@ -20,13 +20,20 @@ The numbers (sag at rest about 5.5·10⁻³ (1 − s)/s of the size at stiffness
 preset  stiffness  damping  bounce  friction  density  plasticity / fracture
 ======  =========  =======  ======  ========  =======  ===========================================
 rubber  0.6        0.02     0.8     1.0       1100     elastic
-jelly   0.05       0.01     0.2     0.4       1050     elastic (sags ~10 %, wobbles long)
+jelly   0.05       0.01     0.2     0.4       1050     elastic (sinks ~20 % at rest, wobbles)
 flesh   0.2        0.4      0.05    0.8       1060     elastic, wobble damped at once
-wood    0.97       0.1      0.4     0.5       600      breaks beyond 10 % strain
-metal   0.995      0.1      0.3     0.4       7850     dents: flows beyond 2 %, up to 20 %
-clay    0.3        0.5      0.0     0.9       1800     flows beyond 3 % (its sag at rest is ~1.3 %)
-glass   0.99       0.05     0.3     0.4       2500     brittle: breaks beyond 1 % strain
+wood    0.97       0.1      0.4     0.5       600      breaks beyond 25 % strain (bent hard)
+metal   0.995      0.1      0.3     0.4       7850     dents: flows beyond 5 %, up to 20 %
+clay    0.4        0.5      0.0     0.9       1800     flows beyond 4 %, up to 50 %
+glass   0.99       0.05     0.3     0.4       2500     brittle: breaks beyond 5 % strain
 ======  =========  =======  ======  ========  =======  ===========================================
+
+The strains are edge strains (a graph edge's change of length over its rest length, the
+measure of ``break_strain``), chosen from what a ball of 81 particles shows at 12 substeps
+(``tests/test_presets.py``): resting on the ground its edges stretch at most 2-3 % at stiffness
+≥ 0.97 (14 % for clay, in the contact layer, 95 % of its edges under 2.5 %); landing from its
+own height 12-16 % (46 % for clay). So wood and glass rest whole, glass breaks on that landing
+and wood does not; metal and clay flow on impacts, not under their own weight.
 
 Metal, wood and glass are stiff but not rigid (stiffness 1 is a rigid body, which can neither
 flow nor break). Plastic and breakable presets only show their flow and fracture where the solver
@@ -73,19 +80,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         "Flesh", "Soft and heavily damped: squashes on impact, settles without wobbling",
         stiffness=0.2, damping=0.4, bounce=0.05, friction=0.8, density=1060.0),
     "wood": _preset(
-        "Wood", "Stiff and light; breaks when bent hard (beyond 10 % strain)",
-        stiffness=0.97, damping=0.1, bounce=0.4, friction=0.5, density=600.0, break_strain=0.1),
+        "Wood", "Stiff and light; breaks when bent hard (beyond 25 % strain)",
+        stiffness=0.97, damping=0.1, bounce=0.4, friction=0.5, density=600.0, break_strain=0.25),
     "metal": _preset(
-        "Metal", "Near-rigid and heavy; dents for good when hit hard (flows beyond 2 % strain)",
+        "Metal", "Near-rigid and heavy; dents for good when hit hard (flows beyond 5 % strain)",
         stiffness=0.995, damping=0.1, bounce=0.3, friction=0.4, density=7850.0,
-        plastic_yield=0.02, plastic_creep=0.3, plastic_max=0.2),
+        plastic_yield=0.05, plastic_creep=0.3, plastic_max=0.2),
     "clay": _preset(
-        "Clay", "Soft and plastic: keeps the dents of impacts (flows beyond 3 % strain), no bounce",
-        stiffness=0.3, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
-        plastic_yield=0.03, plastic_creep=0.8, plastic_max=0.5),
+        "Clay", "Soft and plastic: keeps the dents of impacts (flows beyond 4 % strain), no bounce",
+        stiffness=0.4, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
+        plastic_yield=0.04, plastic_creep=0.8, plastic_max=0.5),
     "glass": _preset(
-        "Glass", "Brittle: near-rigid, shatters beyond 1 % strain",
-        stiffness=0.99, damping=0.05, bounce=0.3, friction=0.4, density=2500.0, break_strain=0.01),
+        "Glass", "Brittle: near-rigid, shatters beyond 5 % strain (a drop from its own height)",
+        stiffness=0.99, damping=0.05, bounce=0.3, friction=0.4, density=2500.0, break_strain=0.05),
 }
 
 #: The preset names, lowercase, in the add-on's menu order.
