@@ -4,7 +4,8 @@ editor's default width (222 px at 1280×800).
 
 Properties ▸ Physics ▸ **OPD Oriented Particles** (Role, and what the object has)
 
-- Material (soft body): stiffness, density, damping
+- Material (soft body): the preset (fills the fields below and in Collision), stiffness, density,
+  damping
 - Particles (soft body): the generator's settings, Generate, the count, the preview toggle
 - Goals and Pins (soft body): the pin group, the goals (weight, group, stiffness, damping) and
   the motion the body starts with (inherited from its animation, plus velocity and spin)
@@ -132,6 +133,7 @@ def draw_object(layout: Any, context: Any) -> None:
 
 def draw_material(layout: Any, context: Any) -> None:
     o = context.object.opd
+    layout.prop(o, "preset")
     col = layout.column()
     col.prop(o, "stiffness")
     _prop_with_unit(col, o, "density", "kg/m³")  # Blender has no density unit

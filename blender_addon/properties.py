@@ -28,6 +28,8 @@ from . import env
 
 #: The core's defaults (numpy-free).
 D = env.light_core_module("defaults")
+#: The core's material presets (numpy-free): one table for scene files and the add-on.
+P = env.light_core_module("presets")
 
 ROLE_ITEMS = [
     ("NONE", "None", "Not simulated by OPD"),
@@ -62,6 +64,41 @@ def _set_show_preview(self: Any, value: bool) -> None:
         particle_preview.write_preview(bpy.context, obj, graph)
 
 
+# ------------------------------------------------------------------ material presets (issue 18)
+#: Custom, then the core's presets in its order; the numbers are what ``preset_index`` stores.
+PRESET_ITEMS = [("CUSTOM", "Custom", "The material fields as you set them", 0)] + [
+    (name.upper(), p["label"], p["description"], k + 1) for k, (name, p) in enumerate(P.PRESETS.items())
+]
+
+
+def _preset_matches(o: Any, name: str) -> bool:
+    """Whether every field preset ``name`` sets (that ``obj.opd`` has) still holds its value.
+    Blender stores float properties as float32: equal to 1e-6."""
+    import math
+
+    return all(math.isclose(float(getattr(o, key)), value, rel_tol=1e-6, abs_tol=1e-7)
+               for key, value in P.preset_values(name).items() if hasattr(o, key))
+
+
+def _get_preset(self: Any) -> int:
+    """The chosen preset while its values hold; Custom as soon as a field it set is edited (the
+    edit is kept), so the selector never names a material the fields no longer are."""
+    index = int(self.preset_index)
+    if 0 < index <= len(P.NAMES) and _preset_matches(self, P.NAMES[index - 1]):
+        return index
+    return 0
+
+
+def _set_preset(self: Any, value: int) -> None:
+    """Choosing a preset fills the fields it sets (those ``obj.opd`` has: the plasticity and
+    fracture fields only where the add-on shows them); they stay editable. Custom changes none."""
+    self.preset_index = value
+    if 0 < value <= len(P.NAMES):
+        for key, v in P.preset_values(P.NAMES[value - 1]).items():
+            if hasattr(self, key):
+                setattr(self, key, v)
+
+
 class OPD_PG_object(bpy.types.PropertyGroup):
     """Per-object OPD settings (``obj.opd``)."""
 
@@ -69,6 +106,17 @@ class OPD_PG_object(bpy.types.PropertyGroup):
         name="Role", description="What OPD does with this object", items=ROLE_ITEMS, default="NONE"
     )
     # material ----------------------------------------------------------------------------
+    preset: EnumProperty(  # type: ignore[valid-type]
+        name="Preset",
+        description="Fill the material from a preset (stiffness, density, friction, damping, bounce, "
+                    "plasticity, fracture); the fields stay editable, and editing one shows Custom. "
+                    "Every preset looks alike at any object size",
+        items=PRESET_ITEMS, get=_get_preset, set=_set_preset,
+    )
+    preset_index: IntProperty(  # type: ignore[valid-type]
+        name="Preset Chosen", description="The preset last chosen (0 = Custom)", default=0, min=0,
+        options={"HIDDEN"},
+    )
     stiffness: FloatProperty(  # type: ignore[valid-type]
         name="Stiffness",
         description="Shape stiffness: 0 is jelly, 1 is rigid; independent of substeps and iterations",

@@ -4,7 +4,8 @@ One child process (tests/blender_scripts/bpy_addon_checks.py) installs the exten
 ``bpy.ops.extensions.package_install_files`` and runs every check on Suzanne; each test below
 asserts one of them, so a failure names what broke. Baking needs the core's bake (issue 4). The
 same process then runs the checks of simulation inside an animated scene (issue 17,
-tests/blender_scripts/bpy_animation_checks.py) in an empty file of their own.
+tests/blender_scripts/bpy_animation_checks.py) in an empty file of their own, and the material
+presets' (issue 18, tests/blender_scripts/bpy_presets_checks.py).
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ def _assert(checks, name):
     "armature_swung_paddle_pushes_resting_ball",
     "box_rides_a_keyframed_platform",
     "keyframed_velocity_is_inherited_headless",
+    # material presets (issue 18): tests/blender_scripts/bpy_presets_checks.py
+    "preset_fills_the_fields",
+    "editing_a_preset_field_keeps_the_edit",
+    "bake_uses_the_preset",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

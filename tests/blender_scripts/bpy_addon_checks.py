@@ -64,6 +64,7 @@ if not hasattr(bpy.ops.opd, "bake") or not hasattr(bpy.types.Object, "opd"):
 results["checks"]["install"] = {"ok": True, "detail": installed_dir}
 # the properties' defaults come from the core's numpy-free opd_core.defaults; nothing else of it yet
 light_core = {f"{PKG}.opd_core", f"{PKG}.opd_core.defaults", f"{PKG}.opd_core.errors"}
+light_core.add(f"{PKG}.opd_core.presets")  # the material presets' table (issue 18), numpy-free too
 heavy = [m for m in ("numba", "scipy", f"{PKG}.output") if m in sys.modules]
 heavy += sorted(m for m in sys.modules if m.startswith(f"{PKG}.opd_core") and m not in light_core)
 results["checks"]["register_imports_nothing_heavy"] = {
@@ -907,5 +908,10 @@ def _reload() -> str:
 import bpy_animation_checks  # noqa: E402  (beside this script)
 
 bpy_animation_checks.run(check, results, PKG, os.path.join(work, "animation"))
+
+# ------------------------------------------------------------------ material presets (issue 18)
+import bpy_presets_checks  # noqa: E402  (beside this script)
+
+bpy_presets_checks.run(check, results, PKG, os.path.join(work, "presets"))
 
 finish()
