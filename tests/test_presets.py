@@ -273,3 +273,22 @@ def test_presets_example_has_the_seven_side_by_side():
     hi = np.array([b.world_vertices().max(axis=0) for b in scene.bodies])
     assert np.all(lo[1:, 0] > hi[:-1, 0]), "the bodies overlap along x"
     assert np.allclose(lo[:, 2], lo[0, 2]), "dropped from the same height"
+
+
+def test_gallery_picture_of_the_presets(tmp_path, unchecked_launches):
+    """``python -m tools.gallery --only presets`` (docs/gallery/presets.png): the seven balls of
+    examples/presets.toml land together and none blows up; jelly deforms most on landing, the
+    three stiff presets least."""
+    from tools import gallery
+
+    result = gallery.render("presets", tmp_path)
+    png = Path(result["picture"])
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    m = result["numbers"]
+    assert list(m) == list(NAMES)
+    assert all(v["finite"] for v in m.values())
+    assert len({v["landing_frame"] for v in m.values()}) == 1, {n: v["landing_frame"] for n, v in m.items()}
+    worst = {n: v["max_shape_error"] for n, v in m.items()}
+    assert max(worst, key=worst.get) == "jelly", worst
+    assert max(worst[n] for n in ("wood", "metal", "glass")) < min(
+        worst[n] for n in ("rubber", "jelly", "flesh", "clay")), worst

@@ -1,4 +1,5 @@
-"""The seed's experiments as a gallery: bake each scene of ``examples/seed/`` and draw it.
+"""The seed's experiments as a gallery: bake each scene of ``examples/seed/`` (and the material
+presets' ``examples/presets.toml``) and draw it.
 
 Run from the repository root (``tools/`` is not installed and not shipped)::
 
@@ -28,7 +29,7 @@ from typing import Any, Callable, Sequence
 from .draw import RENDER
 from .measure import (MEASURE, center_of_mass, centres_inside, ground_penetration, measure_bounce,
                       measure_damping, measure_ducks, measure_friction, measure_generator,
-                      measure_skinning, measure_stiffness, measure_timestep, rigid_velocity,
+                      measure_presets, measure_skinning, measure_stiffness, measure_timestep, rigid_velocity,
                       shape_error, support_height)
 from .scenes import SCENES, GalleryScene, Run, Variant, bake_run, get_scene, load_scene, run_scene
 
@@ -36,7 +37,7 @@ __all__ = [
     "SCENES", "GalleryScene", "Variant", "Run", "get_scene", "load_scene", "bake_run", "run_scene",
     "center_of_mass", "shape_error", "rigid_velocity", "ground_penetration", "support_height",
     "centres_inside", "measure_damping", "measure_bounce", "measure_stiffness", "measure_friction",
-    "measure_ducks", "measure_skinning", "measure_generator", "measure_timestep",
+    "measure_ducks", "measure_skinning", "measure_generator", "measure_timestep", "measure_presets",
     "render", "render_gallery",
 ]
 

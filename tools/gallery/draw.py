@@ -28,7 +28,7 @@ def _projected_ellipses(x: np.ndarray, q: np.ndarray, radii: np.ndarray, axes=(0
     return 2 * w[:, 1], 2 * w[:, 0], angle
 
 
-COLORS = ("#d95f02", "#1b9e77", "#7570b3", "#e7298a", "#66a61e", "#e6ab02")
+COLORS = ("#d95f02", "#1b9e77", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d")
 
 
 def draw_particles(ax, run: Run, frame: int, axes=(0, 2), bodies: Sequence[int] | None = None,
@@ -271,9 +271,53 @@ def render_skinning(runs, path):
     return _save(fig, path, SCENES["skinning"].title)
 
 
+def render_presets(runs, path, frames: Sequence[int] | None = None):
+    """The seven preset balls side by side, one row per frame (before the landing, the landing,
+    the squash, after, the end), each ball labelled with its preset; at the right the shape
+    error over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.gridspec import GridSpec
+
+    from .measure import first_contact_frame
+
+    run = runs[0]
+    last = run.x.shape[0] - 1
+    if frames is None:
+        land = min(first_contact_frame(run, k, 0.02 * float(support_height(run, k)[0]))
+                   for k in range(len(run.names)))
+        frames = sorted({0, land, min(land + 1, last), min(land + 4, last), last})
+    box = _bounds(runs, pad=0.02)
+    aspect = (box[3] - box[2]) / (box[1] - box[0])
+    width = 8.0
+    fig = plt.figure(figsize=(width + 3.6, 0.95 * width * aspect * len(frames) + 0.6), dpi=80)
+    grid = GridSpec(len(frames), 2, figure=fig, width_ratios=[width, 3.0], wspace=0.12, hspace=0.25)
+    for r, f in enumerate(frames):
+        ax = fig.add_subplot(grid[r, 0])
+        draw_particles(ax, run, f)
+        _side_view(ax, box)
+        ax.set_ylabel(f"t = {f / run.fps:.2f} s", fontsize=8)
+        for k, name in enumerate(run.names):
+            if r == 0:
+                c = center_of_mass(run, k)[0]
+                ax.text(c[0], box[3], name, ha="center", va="top", fontsize=9, color=COLORS[k % len(COLORS)])
+    ax = fig.add_subplot(grid[:, 1])
+    for k, name in enumerate(run.names):
+        ax.plot(run.times, 100 * shape_error(run, k), color=COLORS[k % len(COLORS)], lw=1.2, label=name)
+    ax.set_xlabel("time (s)", fontsize=8)
+    ax.set_ylabel("shape error (% of size)", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, path, SCENES["presets"].title)
+
+
 RENDER = {
     "damping": render_damping, "bounce": render_bounce, "stiffness": render_stiffness,
     "friction": render_friction, "timestep": render_timestep, "skinning": render_skinning,
     "generator": render_generator,
     "ducks": lambda runs, path: render_single(runs, path, "ducks"),
+    "presets": render_presets,
 }

@@ -281,8 +281,27 @@ def measure_timestep(runs: Sequence[Run]) -> dict[str, Any]:
     return out
 
 
+def measure_presets(runs: Sequence[Run]) -> dict[str, Any]:
+    """Per preset ball (examples/presets.toml): its drop, the first rebound of its lowest point
+    (fraction of the drop), the largest and the final shape error (fraction of its size) and the
+    frame it first touches the ground."""
+    run = runs[0]
+    out: dict[str, Any] = {}
+    for k, name in enumerate(run.names):
+        low = support_height(run, k)
+        drop = float(low[0])
+        rebounds = rebound_heights(run, k, drop)
+        err = shape_error(run, k)
+        out[name] = {"drop_m": drop, "first_rebound": rebounds[0] if rebounds else 0.0,
+                     "landing_frame": first_contact_frame(run, k, 0.02 * drop),
+                     "max_shape_error": float(err.max()), "final_shape_error": float(err[-1]),
+                     "finite": bool(np.all(np.isfinite(run.part(k, run.x))))}
+    return out
+
+
 MEASURE = {
     "damping": measure_damping, "bounce": measure_bounce, "stiffness": measure_stiffness,
     "friction": measure_friction, "ducks": lambda runs: measure_ducks(runs[0]),
     "skinning": measure_skinning, "generator": measure_generator, "timestep": measure_timestep,
+    "presets": measure_presets,
 }

@@ -42,10 +42,11 @@ class GalleryScene:
     name: str
     title: str
     variants: tuple[Variant, ...] = (Variant("OPD"),)
+    folder: Path = SCENE_DIR     # where ``<name>.toml`` is: examples/seed/, or examples/
 
     @property
     def path(self) -> Path:
-        return SCENE_DIR / f"{self.name}.toml"
+        return self.folder / f"{self.name}.toml"
 
 
 SCENES: dict[str, GalleryScene] = {s.name: s for s in (
@@ -73,6 +74,9 @@ SCENES: dict[str, GalleryScene] = {s.name: s for s in (
         Variant("128 substeps (reference)", solver={"substeps": 128}),
     )),
     GalleryScene("ducks", "three Ducks dropped onto each other"),
+    # the material presets (issue 18): examples/presets.toml, not a seed experiment
+    GalleryScene("presets", "the seven material presets, 20 cm balls dropped from 20 cm",
+                 folder=SCENE_DIR.parent),
 )}
 
 
