@@ -36,8 +36,8 @@ from . import integrate as I
 from .model import Model
 from .pair_search import PairSearch
 from .settings import SolverSettings
-from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
-                     RigidFit, RigidPoses, SoftShapeMatching)
+from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Plasticity, Prediction,
+                     RigidBodyContacts, RigidFit, RigidPoses, SoftShapeMatching)
 from .state import State
 from .workspace import Workspace
 
@@ -56,6 +56,7 @@ STAGES = (
     RigidBodyContacts,  # unpinned rigid bodies meet contacts as bodies
     RigidPoses,         # rigid particles follow their bodies
     Damping,            # PBD damping of non-rigid motion
+    Plasticity,         # strain beyond the yield flows into the rest shape
 )
 
 
@@ -131,12 +132,16 @@ class Simulator:
     def _step(self, state: State, frame: int) -> StepStats:
         work, s = self.work, self.settings
         work.load(state)
+        for stage in self.stages:                  # stages' own state (the flowed rest shape)
+            stage.load(state)
         for sub in range(s.substeps):
             self._substep(state.time + sub * self.h)
             bad = self.launch(I.first_unstable, work.x, work.v, work.q, s.max_speed)
             if bad >= 0:
                 self._raise_unstable(bad, frame, sub)
         work.store(state)
+        for stage in self.stages:
+            stage.store(state)
         state.time += s.substeps * self.h
         return self._stats(frame)
 

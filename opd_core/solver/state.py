@@ -11,6 +11,13 @@ Structure of arrays, float64, in the *input* order of the model (object k's part
 ``time``   float   simulated time since the rest state, s
 =========  ======  ==================================================
 
+Bodies whose material flows (plasticity) add their rest shape, which changes during a bake:
+
+==========  ======  ==================================================
+``x_rest``  (N, 3)  rest positions, m (the model's rest frame); None = the model's
+``q_rest``  (N, 4)  rest orientations (w, x, y, z); None with ``x_rest``
+==========  ======  ==================================================
+
 The state holds everything the next step needs (the solver keeps no hidden history), so a state
 saved with :meth:`save` resumes bit-identically.
 """
@@ -35,6 +42,8 @@ class State:
     q: np.ndarray
     omega: np.ndarray
     time: float = 0.0
+    x_rest: np.ndarray | None = None
+    q_rest: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = np.asarray(self.x).shape[0]
@@ -44,6 +53,14 @@ class State:
                 raise InputError(f"state: {name} has shape {arr.shape}, expected ({n}, {width})")
             setattr(self, name, arr)
         self.time = float(self.time)
+        if (self.x_rest is None) != (self.q_rest is None):
+            raise InputError("state: give both x_rest and q_rest (the flowed rest shape) or neither")
+        if self.x_rest is not None:
+            for name, width in (("x_rest", 3), ("q_rest", 4)):
+                arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+                if arr.shape != (n, width):
+                    raise InputError(f"state: {name} has shape {arr.shape}, expected ({n}, {width})")
+                setattr(self, name, arr)
 
     @property
     def particle_count(self) -> int:
@@ -78,13 +95,16 @@ class State:
         return cls(x, v, q, omega, 0.0)
 
     def copy(self) -> "State":
-        return State(self.x.copy(), self.v.copy(), self.q.copy(), self.omega.copy(), self.time)
+        rest = (None, None) if self.x_rest is None else (self.x_rest.copy(), self.q_rest.copy())
+        return State(self.x.copy(), self.v.copy(), self.q.copy(), self.omega.copy(), self.time, *rest)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write an .npz checkpoint (no pickle)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, x=self.x, v=self.v, q=self.q, omega=self.omega, time=np.float64(self.time))
+        rest = {} if self.x_rest is None else {"x_rest": self.x_rest, "q_rest": self.q_rest}
+        np.savez(path, x=self.x, v=self.v, q=self.q, omega=self.omega, time=np.float64(self.time),
+                 **rest)
         return path
 
     @classmethod
@@ -96,6 +116,9 @@ class State:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: np.array(data[k]) for k in _FIELDS}
                 time = float(data["time"]) if "time" in data.files else 0.0
+                for name in ("x_rest", "q_rest"):
+                    if name in data.files:
+                        arrays[name] = np.array(data[name])
         except (OSError, ValueError, KeyError, EOFError) as exc:
             raise FileFormatError(f"state file {str(path)!r} cannot be read ({exc})") from None
         try:

@@ -9,6 +9,9 @@
 ``shape_prev``      (N, 6)     the same a substep ago (``shape`` where no particle turns)
 ``shape_end``       (N, 6)     the same at the substep's end (``shape`` where none turns)
 ``v_pre``           (N, 3)     velocities before the solve (gravity included)
+``x_rest, q_rest``  (N, 3/4)   rest positions and orientations the shape matching reads
+``cluster_rest_centre, rest_rel``  (N, 3)  cluster rest centres c̄_k, r̄_i = x̄_i − c̄_body
+                               (the model's, or the plastic flow's, :mod:`.stages.plasticity`)
 ``poses``           BodyPoses  each body's mass centre (B, 3) and orientation (B, 4)
 ``props``           record     per-particle constants of the contacts (records.ParticleProps)
 ``ground``          record     the ground plane (records.GroundPlane)
@@ -65,6 +68,10 @@ class Workspace:
         self.shape_end = z((n, 6)) if self.uses_end else self.shape
         self.uses_v_pre = "v_pre" in arrays
         self.v_pre = z((n if self.uses_v_pre else 0, 3))
+        # the soft bodies' rest shape: the model's own arrays unless a stage (plasticity)
+        # replaces them with its flowed copies
+        self.x_rest, self.q_rest = model.x_rest_s, model.q_rest_s
+        self.cluster_rest_centre, self.rest_rel = model.cluster_rest_centre_s, model.rest_rel_s
         self.poses = BodyPoses(z((nb, 3)), z((nb, 4)))
         self.poses.quat[:, 0] = 1.0
         self.props = particle_props(model)

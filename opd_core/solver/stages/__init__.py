@@ -6,9 +6,10 @@ from .goals import Goals
 from .pairs import PairContacts
 from .pins import Pins
 from .planes import PlaneContacts
+from .plasticity import Plasticity
 from .prediction import Prediction
 from .rigid import RigidBodyContacts, RigidFit, RigidPoses
 from .soft import SoftShapeMatching
 
 __all__ = ["Stage", "Prediction", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts", "PairContacts",
-           "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping"]
+           "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping", "Plasticity"]

@@ -11,6 +11,9 @@ the stages a scene needs, in the method's order, and calls their hooks in every 
 3. ``velocities(work)`` once after v = (p − x)/h: the velocity pass (restitution, no speed from
    push-outs, damping).
 
+A stage with state of its own that a resumed bake needs (the plastically flowed rest shape)
+also has ``load(state)`` / ``store(state)``, called at the start and the end of every frame.
+
 ``work`` is the :class:`~opd_core.solver.workspace.Workspace`: the particle arrays in solver
 order that every stage reads and writes. A stage that is not :meth:`needed` is not built, its
 kernels are never called and so never compiled.
@@ -50,6 +53,12 @@ class Stage:
     def label(self) -> str:
         """The stage's name with the options it runs with (for the stage list)."""
         return self.name
+
+    def load(self, state: Any) -> None:
+        """At the start of a frame: the stage's own part of the :class:`~..state.State`."""
+
+    def store(self, state: Any) -> None:
+        """At the end of a frame: write the stage's own part back into the state."""
 
     def prepare(self, work: Any) -> None:
         """Once per substep, after the prediction."""

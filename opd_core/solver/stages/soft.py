@@ -63,13 +63,16 @@ class SoftShapeMatching(Stage):
         model, s = self.model, self.settings
         p, qp = work.p, work.qp
         centre, quat = work.poses
-        self.launch(SM.ellipsoid_moments, qp, model.q_rest_s, model.radii_s, model.cluster_w_s, model.soft_s,
+        # the rest shape from the workspace: the model's, or the plastically flowed one
+        x_rest, q_rest = work.x_rest, work.q_rest
+        rest_centre, rest_rel = work.cluster_rest_centre, work.rest_rel
+        self.launch(SM.ellipsoid_moments, qp, q_rest, model.radii_s, model.cluster_w_s, model.soft_s,
                              self.moments)
-        self.launch(SM.cluster_rotations, p, qp, model.q_rest_s, model.x_rest_s, self.moments,
-                             model.cluster_w_s, model.cluster_wsum_s, model.cluster_rest_centre_s,
+        self.launch(SM.cluster_rotations, p, qp, q_rest, x_rest, self.moments,
+                             model.cluster_w_s, model.cluster_wsum_s, rest_centre,
                              model.nbr_ptr_s, model.nbr_idx_s, model.soft_s,
                              s.rotation_iterations, self.centre, self.rot, self.quat)
-        self.launch(SM.rigid_chunk_sums, p, work.dp, model.m_s, model.pinned_s, model.rest_rel_s,
+        self.launch(SM.rigid_chunk_sums, p, work.dp, model.m_s, model.pinned_s, rest_rel,
                             model.chunk_start, model.chunk_end, model.chunk_body, self.body_soft,
                             model.body_mass, SOFT_PIN_WEIGHT, centre, self.chunk_sums, False)
         # the particles' ellipsoid terms with their current rotations, m_j/5 = (deg_j + 1) ×
@@ -80,10 +83,10 @@ class SoftShapeMatching(Stage):
         self.launch(SM.rigid_bodies_solve, self.chunk_sums, model.body_chunk_ptr, self.body_soft,
                               self.body_ellipsoids, centre, quat,
                               BODY_ROTATION_ITERATIONS * s.rotation_iterations, True)
-        self.launch(SM.gather_goals, p, qp, model.q_rest_s, model.x_rest_s, self.centre, self.rot, self.quat,
-                        model.cluster_rest_centre_s, model.nbr_ptr_s, model.nbr_idx_s,
+        self.launch(SM.gather_goals, p, qp, q_rest, x_rest, self.centre, self.rot, self.quat,
+                        rest_centre, model.nbr_ptr_s, model.nbr_idx_s,
                         model.soft_s, model.inv_m_s, self.beta, self.lam, self.residual,
-                        model.rest_rel_s, model.body_s, centre, quat, BODY_GOAL_WEIGHT)
+                        rest_rel, model.body_s, centre, quat, BODY_GOAL_WEIGHT)
 
     def shape_residual(self) -> float:
         """RMS distance of the soft particles to their goals in the last iteration (m)."""
