@@ -206,3 +206,45 @@ def cluster_rest_centres(x_rest, weight, wsum, nbr_ptr, nbr_idx, out):
         out[k, 0] = cx * inv_w
         out[k, 1] = cy * inv_w
         out[k, 2] = cz * inv_w
+
+
+@parallel_kernel
+def cap_permanent(x_rest, q_rest, x_prev, q_prev, before, after, nbr_ptr, nbr_idx, plastic,
+                  max_strain):
+    """Take back the part of a substep's flow that carried a cluster's permanent strain past
+    ``max_strain`` (in place).
+
+    The cap of :func:`plastic_flow` adds strains to first order only: neighbours flowing by
+    different fractions strain their clusters further (a ball measured 19 % over the cap).
+    Particle i takes the largest permanent strain before (ε₀) and after (ε₁) the flow of the
+    clusters that contain it; over the cap, its rest pose goes back to the blend
+    x̄_prev + t (x̄ − x̄_prev), t = (ε_max − ε₀)/(ε₁ − ε₀) clipped to [0, 1] (normalised blend of
+    the orientations). Reads the neighbours' strains only and writes row i: no races.
+    """
+    n = x_rest.shape[0]
+    for i in prange(n):
+        if not plastic[i]:
+            continue
+        e0 = before[i]
+        e1 = after[i]
+        for t in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            j = nbr_idx[t]
+            e0 = max(e0, before[j])
+            e1 = max(e1, after[j])
+        cap = max_strain[i]
+        if not e1 > cap:
+            continue
+        f = 0.0
+        if e1 > e0:
+            f = min(max((cap - e0) / (e1 - e0), 0.0), 1.0)
+        for c in range(3):
+            x_rest[i, c] = x_prev[i, c] + f * (x_rest[i, c] - x_prev[i, c])
+        sw = q_prev[i, 0] + f * (q_rest[i, 0] - q_prev[i, 0])
+        sx = q_prev[i, 1] + f * (q_rest[i, 1] - q_prev[i, 1])
+        sy = q_prev[i, 2] + f * (q_rest[i, 2] - q_prev[i, 2])
+        sz = q_prev[i, 3] + f * (q_rest[i, 3] - q_prev[i, 3])
+        inv = 1.0 / math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+        q_rest[i, 0] = sw * inv
+        q_rest[i, 1] = sx * inv
+        q_rest[i, 2] = sy * inv
+        q_rest[i, 3] = sz * inv

@@ -11,7 +11,8 @@ After every substep's velocity passes, for the particles of plastic bodies
    (the whole-body fit of :mod:`..shape_matching`);
 3. beyond the yield, a fraction φ of each particle's elastic displacement in the body's rest
    frame becomes permanent (:func:`..plasticity.plastic_flow`), capped so that ε_p stays within
-   ``plastic_max``;
+   ``plastic_max`` (to first order; :func:`..plasticity.cap_permanent` takes back what went
+   over after all);
 4. the cluster rest centres, the bodies' rest centres and the rest positions relative to them
    follow (what the soft shape matching and the whole-body goal read from the workspace).
 
@@ -80,6 +81,8 @@ class Plasticity(Stage):
         # not restore volume (a squashed ball keeps what it lost), shown here for reports
         self.volume_now, self.volume = z(n), z(n)
         self.flowed = np.zeros(n, dtype=np.bool_)
+        self.permanent_after = z(n)
+        self.x_prev, self.q_prev = z((n, 3)), z((n, 4))
         self.moments_now, self.moments_rest, self.moments_orig = z((n, 9)), z((n, 9)), z((n, 9))
         self.moments_m = z((n, 9))
         # A_qq's ellipsoid terms of the original rest shape (constant)
@@ -148,9 +151,19 @@ class Plasticity(Stage):
         self.launch(SM.rigid_bodies_solve, self.chunk_sums, model.body_chunk_ptr, self.body_plastic,
                     self.body_ellipsoids, self.centre, self.quat,
                     BODY_ROTATION_ITERATIONS * s.rotation_iterations, True)
+        self.x_prev[:] = self.x_rest
+        self.q_prev[:] = self.q_rest
         self.launch(P.plastic_flow, work.x, work.q, self.x_rest, self.q_rest, self.strain,
                     self.permanent, ptr, idx, self.plastic, self.yield_strain, self.rate,
                     self.max_strain, model.body_s, self.centre, self.quat, self.body_rest_centre,
                     self.flowed)
-        if self.flowed.any():
-            self._derive()
+        if not self.flowed.any():
+            return
+        # over the cap after all (neighbours flowed by different fractions): take that part back
+        self.launch(SMm, self.q_rest, self.q_rest0, radii, w, self.plastic, self.moments_orig)
+        self.launch(P.cluster_strains, self.x_rest, self.x_rest0, self.moments_orig,
+                    self.moments_base, w, model.cluster_wsum_s, ptr, idx, self.plastic,
+                    self.permanent_after, self.volume)
+        self.launch(P.cap_permanent, self.x_rest, self.q_rest, self.x_prev, self.q_prev,
+                    self.permanent, self.permanent_after, ptr, idx, self.plastic, self.max_strain)
+        self._derive()
