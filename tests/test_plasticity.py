@@ -221,3 +221,46 @@ def test_the_skinned_mesh_shows_the_dent(drops):
         ratio_mesh, ratio_particles)
     # bound to the original rest shape: the particles there give the mesh back
     np.testing.assert_allclose(skin_lbs(weights, x0, q0), verts, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- the example, baked
+@pytest.fixture(scope="module")
+def clay_scene():
+    from tools.gallery.plasticity import load_clay_scene
+
+    return load_clay_scene().with_overrides(frames=16)
+
+
+@pytest.fixture(scope="module")
+def clay_bake(clay_scene, tmp_path_factory):
+    from tools.gallery.scenes import bake_run
+
+    return bake_run(clay_scene, tmp_path_factory.mktemp("clay_drop"))
+
+
+def test_the_example_clay_ball_stays_flattened_in_the_baked_mesh(clay_bake):
+    """examples/clay_drop.toml: both balls squash on impact; the elastic one springs back, the
+    clay one's PC2 mesh stays flattened."""
+    from tools.gallery.plasticity import measure_plasticity
+
+    numbers = measure_plasticity(clay_bake)
+    elastic, clay = numbers["elastic"], numbers["clay"]
+    assert elastic["lowest_height"] < 0.95 and clay["lowest_height"] < 0.8, numbers
+    assert clay["final_height"] < 0.8 and clay["final_height_spread_last_quarter"] < 0.01, numbers
+    assert elastic["final_height"] > clay["final_height"] + 0.15, numbers
+
+
+def test_a_resumed_plastic_bake_equals_an_uninterrupted_one(clay_scene, clay_bake, tmp_path):
+    """The flowed rest shape is in the checkpoint's state: cancel after 9 frames (checkpoint
+    after 7, past the impact), resume, and every output byte is the same."""
+    from opd_core.bake import bake
+    from opd_core.errors import BakeCancelled
+
+    frames = []
+    with pytest.raises(BakeCancelled):
+        bake(clay_scene, tmp_path, checkpoint_every=3, progress=lambda d, *a: frames.append(d),
+             cancel=lambda: len(frames) >= 9)
+    result = bake(clay_scene, tmp_path, checkpoint_every=3, resume=True)
+    assert result.resumed_from == 7
+    for name in ("elastic.pc2", "clay.pc2", "particles.npz"):
+        assert (tmp_path / name).read_bytes() == (clay_bake.out_dir / name).read_bytes(), name

@@ -78,6 +78,13 @@ def test_a_scene_builds_only_the_stages_it_needs_in_the_method_order():
     target = box.x[:1].copy()
     names = _names([box], [soft], pins={0: ([0], lambda t: target)})
     assert names[0] == "pins"
+    # plasticity: last, only when a soft body's material flows (never for a rigid one)
+    clay = Material(stiffness=0.3, self_collision=False, plastic_yield=0.05)
+    assert _names([box], [clay]) == ["soft_shape_matching", "damping", "plasticity(8 particles)"]
+    assert _names([box, other], [clay, Material(stiffness=1.0, plastic_yield=0.05)])[-1] == (
+        "plasticity(8 particles)")
+    assert not any(n.startswith("plasticity") for n in _names(
+        [box], [Material(stiffness=1.0, plastic_yield=0.05)]))
 
 
 @pytest.mark.parametrize("iterations", [1, 3])
