@@ -5,6 +5,7 @@ editor's default width (222 px at 1280×800).
 Properties ▸ Physics ▸ **OPD Oriented Particles** (Role, and what the object has)
 
 - Material (soft body): stiffness, density, damping
+- Plasticity (soft body): yield, creep and the largest permanent strain
 - Particles (soft body): the generator's settings, Generate, the count, the preview toggle
 - Goals and Pins (soft body): the pin group, the goals (weight, group, stiffness, damping) and
   the motion the body starts with (inherited from its animation, plus velocity and spin)
@@ -136,6 +137,16 @@ def draw_material(layout: Any, context: Any) -> None:
     col.prop(o, "stiffness")
     _prop_with_unit(col, o, "density", "kg/m³")  # Blender has no density unit
     col.prop(o, "damping")
+
+
+def draw_plasticity(layout: Any, context: Any) -> None:
+    """Plasticity (issue 18): yield, then how fast and how far the body keeps its deformation."""
+    o = context.object.opd
+    layout.prop(o, "plastic_yield", text="Yield")
+    col = layout.column(align=True)
+    col.active = o.plastic_yield > 0.0
+    col.prop(o, "plastic_creep", text="Creep")
+    col.prop(o, "plastic_max", text="Max")
 
 
 def draw_particles(layout: Any, context: Any) -> None:
@@ -364,6 +375,8 @@ def _poll_role(context: Any) -> bool:
 OBJECT_TOPICS = (
     _Topic("material", "Material", draw_material, _poll_soft,
            "How stiff, heavy and damped the body is"),
+    _Topic("plasticity", "Plasticity", draw_plasticity, _poll_soft,
+           "Strain beyond the yield becomes the body's new rest shape: dents stay", closed=True),
     _Topic("particles", "Particles", draw_particles, _poll_soft,
            "The oriented particles that fill the mesh: how many and how linked (0 = from the mesh size)"),
     _Topic("goals", "Goals and Pins", draw_goals, _poll_soft,

@@ -96,6 +96,25 @@ class OPD_PG_object(bpy.types.PropertyGroup):
         name="Self Collision", description="Particles of this object collide with each other",
         default=D.SELF_COLLISION,
     )
+    # plasticity (issue 18): strain beyond the yield becomes the body's new rest shape
+    plastic_yield: FloatProperty(  # type: ignore[valid-type]
+        name="Plastic Yield",
+        description="Strain at which the body starts to keep its deformation (0.05 = 5 %); 0 is elastic "
+                    "and costs nothing",
+        default=D.PLASTIC_YIELD, min=0.0, soft_max=0.5, precision=3,
+    )
+    plastic_creep: FloatProperty(  # type: ignore[valid-type]
+        name="Plastic Creep",
+        description="How fast strain beyond the yield becomes permanent: 1 at once, small values slowly "
+                    "(the same at any substeps)",
+        default=D.PLASTIC_CREEP, min=0.0, max=1.0, subtype="FACTOR",
+    )
+    plastic_max: FloatProperty(  # type: ignore[valid-type]
+        name="Plastic Max",
+        description="The largest permanent strain (at least the yield): the body keeps no more deformation "
+                    "than this",
+        default=D.PLASTIC_MAX, min=0.0, soft_max=2.0, precision=3,
+    )
     pin_group: StringProperty(  # type: ignore[valid-type]
         name="Pins",
         description="Vertex group whose vertices (weight > 0.5) stay where they are; empty pins nothing",

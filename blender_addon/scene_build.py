@@ -55,6 +55,10 @@ def material(obj: Any) -> Any:
         static_friction=float(o.friction),
         dynamic_friction=float(o.friction),
         self_collision=bool(o.self_collision),
+        # plasticity (issue 18)
+        plastic_yield=float(o.plastic_yield),
+        plastic_creep=float(o.plastic_creep),
+        plastic_max=float(o.plastic_max),
     )
 
 

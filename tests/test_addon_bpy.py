@@ -96,6 +96,9 @@ def _assert(checks, name):
     "armature_swung_paddle_pushes_resting_ball",
     "box_rides_a_keyframed_platform",
     "keyframed_velocity_is_inherited_headless",
+    # plasticity (issue 18): tests/blender_scripts/bpy_plasticity_checks.py
+    "plasticity_properties_reach_the_core",
+    "clay_ball_bake_stays_flattened",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

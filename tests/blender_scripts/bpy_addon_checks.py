@@ -908,4 +908,9 @@ import bpy_animation_checks  # noqa: E402  (beside this script)
 
 bpy_animation_checks.run(check, results, PKG, os.path.join(work, "animation"))
 
+# ------------------------------------------------------------------ plasticity (issue 18)
+import bpy_plasticity_checks  # noqa: E402  (beside this script)
+
+bpy_plasticity_checks.run(check, results, PKG, os.path.join(work, "plasticity"))
+
 finish()
