@@ -9,6 +9,8 @@ resume from a saved State give the same bits), and the skinned mesh shows the de
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -264,3 +266,20 @@ def test_a_resumed_plastic_bake_equals_an_uninterrupted_one(clay_scene, clay_bak
     assert result.resumed_from == 7
     for name in ("elastic.pc2", "clay.pc2", "particles.npz"):
         assert (tmp_path / name).read_bytes() == (clay_bake.out_dir / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("keys, named", [
+    ("plastic_yield = -0.1", "plastic_yield"),
+    ("plastic_creep = 1.5", "plastic_creep"),
+    ("plastic_yield = 0.2\nplastic_max = 0.1", "plastic_max"),
+])
+def test_bad_plastic_keys_in_a_scene_file_name_the_key(tmp_path, keys, named):
+    from opd_core.errors import InputError
+    from opd_core.scene import Scene
+
+    mesh = Path(__file__).resolve().parents[1] / "examples" / "meshes" / "ball.obj"
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[solver]\nframes = 2\n\n[[body]]\nname = "clay"\nmesh = "{mesh}"\n{keys}\n')
+    with pytest.raises(InputError, match=named) as info:
+        Scene.load(path)
+    assert "clay" in str(info.value) or "body" in str(info.value), info.value
