@@ -65,7 +65,7 @@ def render_plasticity(run: Run, path: Path) -> Path:
         ax.set_ylabel("mesh height / rest height", fontsize=7)
         ax.legend(fontsize=7)
 
-    frames = [0, 4, 6, 12, run.x.shape[0] - 1]
+    frames = [0, 1, 2, 5, run.x.shape[0] - 1]  # before, at and after the impact, the end
     return draw_variants([run], path, "plasticity: elastic (left) and clay (plastic_yield 0.02, "
                          "right) thrown onto the ground", plot=plot, frames=frames)
 
