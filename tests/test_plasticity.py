@@ -283,3 +283,25 @@ def test_bad_plastic_keys_in_a_scene_file_name_the_key(tmp_path, keys, named):
     with pytest.raises(InputError, match=named) as info:
         Scene.load(path)
     assert "clay" in str(info.value) or "body" in str(info.value), info.value
+
+
+@pytest.mark.parametrize("substeps", [2, 8])
+def test_creep_is_the_fraction_per_reference_step_at_any_substeps(substeps):
+    """A box held stretched (every particle pinned) with a yield of ~0: the rest shape closes
+    the gap to the held shape by 1 − (1 − creep)^(t/T) after a time t, T the body's reference
+    step, whatever the substeps (an exact exponential per substep)."""
+    box = G.box(3, 3, 3, 0.05, (0.0, 0.0, 1.0))
+    centre = box.x.mean(0)
+    held = centre + (box.x - centre) * [1.1, 1.0, 1.0 / 1.1]
+    creep = 0.3
+    mat = Material(stiffness=0.5, plastic_yield=1e-9, plastic_creep=creep, plastic_max=0.5,
+                   self_collision=False)
+    s = SolverSettings(substeps=substeps)
+    model = Model.build([box], mat, s, pins={0: (np.arange(box.particle_count), lambda t: held)})
+    sim = Simulator(model, s)
+    state = State.rest(model)
+    state.x[:] = held
+    sim.step(state, 0)
+    gap = np.linalg.norm(state.x_rest - held) / np.linalg.norm(box.x - held)
+    expected = (1.0 - creep) ** (state.time / model.body_reference_step[0])
+    assert abs(gap - expected) < 1e-6, (gap, expected)
