@@ -101,6 +101,9 @@ def _assert(checks, name):
     "preset_fills_the_fields",
     "editing_a_preset_field_keeps_the_edit",
     "bake_uses_the_preset",
+    # plasticity (issue 18): tests/blender_scripts/bpy_plasticity_checks.py
+    "plasticity_properties_reach_the_core",
+    "clay_ball_bake_stays_flattened",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

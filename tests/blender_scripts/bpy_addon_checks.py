@@ -914,4 +914,9 @@ import bpy_presets_checks  # noqa: E402  (beside this script)
 
 bpy_presets_checks.run(check, results, PKG, os.path.join(work, "presets"))
 
+# ------------------------------------------------------------------ plasticity (issue 18)
+import bpy_plasticity_checks  # noqa: E402  (beside this script)
+
+bpy_plasticity_checks.run(check, results, PKG, os.path.join(work, "plasticity"))
+
 finish()
