@@ -24,20 +24,21 @@ jelly   0.05       0.01     0.2     0.4       1050     elastic (sinks ~20 % at r
 flesh   0.2        0.4      0.05    0.8       1060     elastic, wobble damped at once
 wood    0.97       0.1      0.4     0.5       600      breaks beyond 25 % strain (bent hard)
 metal   0.995      0.1      0.3     0.4       7850     dents: flows beyond 5 %, up to 20 %
-clay    0.4        0.5      0.0     0.9       1800     flows beyond 4 %, up to 50 %
+clay    0.8        0.5      0.0     0.9       1800     flows beyond 4 %, up to 50 %
 glass   0.99       0.05     0.3     0.4       2500     brittle: breaks beyond 5 % strain
 ======  =========  =======  ======  ========  =======  ===========================================
 
 The strains are edge strains (a graph edge's change of length over its rest length, the
 measure of ``break_strain``), chosen from what a ball of 81 particles shows at 12 substeps
 (``tests/test_presets.py``): resting on the ground its edges stretch at most 2-3 % at stiffness
-≥ 0.97 (14 % for clay, in the contact layer, 95 % of its edges under 2.5 %); landing from its
-own height 12-16 % (46 % for clay). So wood and glass rest whole, glass breaks on that landing
-and wood does not; metal and clay flow on impacts, not under their own weight.
+≥ 0.97; landing from its own height 12-16 %. So wood and glass rest whole, glass breaks on that
+landing and wood does not; metal and clay flow on impacts, not under their own weight. Clay is
+stiffer than its feel (0.8): a plastic body flows wherever its elastic strain passes the yield,
+and at 0.4 its contact layer strained 14 % at rest, so it kept sagging under its own weight (95 %
+of its edges 10 % off their rest length after 1.25 s, measured with the plasticity stage).
 
 Metal, wood and glass are stiff but not rigid (stiffness 1 is a rigid body, which can neither
-flow nor break). Plastic and breakable presets only show their flow and fracture where the solver
-has those stages; elsewhere they bake as the elastic material with the same stiffness.
+flow nor break).
 
 Like :mod:`.defaults` this module imports nothing but :mod:`.defaults` and :mod:`.errors`
 (no numpy): the add-on defines ``obj.opd.preset`` when it is enabled, before numpy is unpacked.
@@ -88,7 +89,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         plastic_yield=0.05, plastic_creep=0.3, plastic_max=0.2),
     "clay": _preset(
         "Clay", "Soft and plastic: keeps the dents of impacts (flows beyond 4 % strain), no bounce",
-        stiffness=0.4, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
+        stiffness=0.8, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
         plastic_yield=0.04, plastic_creep=0.8, plastic_max=0.5),
     "glass": _preset(
         "Glass", "Brittle: near-rigid, shatters beyond 5 % strain (a drop from its own height)",

@@ -277,8 +277,8 @@ def test_presets_example_has_the_seven_side_by_side():
 
 def test_gallery_picture_of_the_presets(tmp_path, unchecked_launches):
     """``python -m tools.gallery --only presets`` (docs/gallery/presets.png): the seven balls of
-    examples/presets.toml land together and none blows up; jelly deforms most on landing, the
-    three stiff presets least."""
+    examples/presets.toml land together and none blows up; jelly deforms most on landing, wood
+    and glass (stiff, elastic until they break) least; metal is as stiff but dents for good."""
     from tools import gallery
 
     result = gallery.render("presets", tmp_path)
@@ -290,5 +290,5 @@ def test_gallery_picture_of_the_presets(tmp_path, unchecked_launches):
     assert len({v["landing_frame"] for v in m.values()}) == 1, {n: v["landing_frame"] for n, v in m.items()}
     worst = {n: v["max_shape_error"] for n, v in m.items()}
     assert max(worst, key=worst.get) == "jelly", worst
-    assert max(worst[n] for n in ("wood", "metal", "glass")) < min(
-        worst[n] for n in ("rubber", "jelly", "flesh", "clay")), worst
+    assert max(worst[n] for n in ("wood", "glass")) < min(
+        worst[n] for n in ("rubber", "jelly", "flesh", "clay", "metal")), worst
