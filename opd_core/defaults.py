@@ -31,6 +31,18 @@ GOAL_STIFFNESS = 0.5
 GOAL_DAMPING = 0.0
 INHERIT_VELOCITY = True
 
+# Force fields (opd_core.solver.force_fields.ForceField, TOML [[force]]): Blender's Wind and
+# Force fields. Strength in m/s² (Blender's default 1); a wind's drag (1/s) makes its terminal
+# speed strength / drag; a point force has none unless given (Blender's Flow, default 0)
+FORCE_STRENGTH = 1.0
+WIND_DRAG = 1.0
+POINT_DRAG = 0.0
+FORCE_FALLOFF = "sphere"
+FORCE_FALLOFF_POWER = 0.0
+FORCE_NOISE = 0.0
+FORCE_NOISE_SCALE = 1.0
+FORCE_NOISE_FREQUENCY = 1.0
+
 # Ground (opd_core.solver.settings)
 GROUND_HEIGHT = 0.0
 

@@ -100,9 +100,10 @@ reductions use fixed chunks summed in order.
 from __future__ import annotations
 
 from .colliders import Collider
+from .force_fields import ForceField
 from .model import Goal, Model, Pin
 from .settings import Ground, Material, SolverSettings
 from .simulator import Simulator, StepStats
 from .state import State
 
-__all__ = ["Material", "Ground", "Collider", "SolverSettings", "Model", "Pin", "Goal", "State", "Simulator", "StepStats"]
+__all__ = ["Material", "Ground", "Collider", "ForceField", "SolverSettings", "Model", "Pin", "Goal", "State", "Simulator", "StepStats"]

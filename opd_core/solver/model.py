@@ -131,6 +131,7 @@ class Model:
         pins: Mapping[int, Any] | None = None,
         colliders: Sequence[Any] | None = None,
         goals: Mapping[int, Goal] | None = None,
+        forces: Sequence[Any] | None = None,
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
@@ -138,6 +139,7 @@ class Model:
         static world-space meshes (:class:`~.colliders.Collider`, or objects with ``vertices``,
         ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
         ``goals``: {object index: :class:`Goal`} (particles pulled towards an animation).
+        ``forces``: :class:`~.force_fields.ForceField` objects (wind, point forces).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -173,6 +175,10 @@ class Model:
         self.object_count = len(graphs)
         self.pins = _as_pins(pins, counts)
         self.goals = _as_goals(goals, counts)
+        from .force_fields import as_force_fields
+
+        self.forces = as_force_fields(forces)
+        self.uses_forces = bool(self.forces)
 
         # ---- input-order concatenation, global body ids
         body_in = []
@@ -385,6 +391,7 @@ class Model:
             "damping": self.uses_damping,
             "pins": self.uses_pins,
             "goals": self.uses_goals,
+            "forces": self.uses_forces,
         }
 
     def to_solver_order(self, a: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ from . import integrate as I
 from .model import Model
 from .pair_search import PairSearch
 from .settings import SolverSettings
-from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
+from .stages import (Damping, ForceFields, Goals, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
                      RigidFit, RigidPoses, SoftShapeMatching)
 from .state import State
 from .workspace import Workspace
@@ -46,6 +46,7 @@ SERIAL_BELOW = 16384
 
 #: The stages in the method's order; a scene builds the ones it needs.
 STAGES = (
+    ForceFields,        # wind and point forces with their drag: the exact step of the prediction
     Pins,               # pinned particles to their targets
     PairSearch,         # pair-contact candidates: hash grid, Verlet lists, narrow phase
     SoftShapeMatching,  # clusters and whole-body fit → XPBD goals of soft particles

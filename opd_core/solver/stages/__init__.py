@@ -2,6 +2,7 @@
 
 from .base import Stage
 from .damping import Damping
+from .forces import ForceFields
 from .goals import Goals
 from .pairs import PairContacts
 from .pins import Pins
@@ -10,5 +11,5 @@ from .prediction import Prediction
 from .rigid import RigidBodyContacts, RigidFit, RigidPoses
 from .soft import SoftShapeMatching
 
-__all__ = ["Stage", "Prediction", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts", "PairContacts",
+__all__ = ["Stage", "Prediction", "ForceFields", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts", "PairContacts",
            "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping"]
