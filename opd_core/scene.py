@@ -34,11 +34,22 @@ A scene file (``tomllib``) describes what the Blender add-on describes from its 
     [[collider]]             # optional meshes: name, mesh, location, rotation, scale, friction,
                              # animation (keyframed or deforming, as a body's)
 
+    [[force]]                # optional force fields (Blender's Wind and Force)
+    kind = "wind"            # "wind" | "point"
+    strength = 5.0           # m/s²; a point force pushes away (> 0) or pulls (< 0)
+    direction = [1, 0, 0]    # wind: the way it blows; location = [x, y, z] for a point force
+    drag = 1.0               # 1/s: terminal speed strength / drag (wind default 1, point 0)
+    falloff = "sphere"       # "sphere" | "tube" | "cone", with falloff_power, min_distance,
+                             # max_distance, radial_power, radial_min, radial_max
+    noise = 0.0              # m/s² added to the strength, with noise_scale (m),
+                             # noise_frequency (Hz), seed
+
 Unknown keys, wrong types and out-of-range values raise :class:`~opd_core.errors.OPDError`
 naming the file, the table and the key. The keys accepted for ``[solver]``, ``[ground]``, the
 material and ``[body.generator]`` are the fields of :class:`~opd_core.solver.SolverSettings`,
 :class:`~opd_core.solver.Ground`, :class:`~opd_core.solver.Material` and
-:class:`~opd_core.generator.GeneratorSettings`, so a setting added there is accepted here.
+:class:`~opd_core.generator.GeneratorSettings`, so a setting added there is accepted here;
+``[[force]]`` takes the fields of :class:`~opd_core.solver.ForceField`.
 
 Transforms: ``matrix_world`` maps the mesh's local vertices to world space (location · rotation ·
 scale, like Blender's ``Object.matrix_world``). The bake simulates in world space and writes the
@@ -336,12 +347,17 @@ class Scene:
     frame_end: int = 48
     skinning: SkinningSettings = field(default_factory=SkinningSettings)
     source: str = ""
+    #: force fields (:class:`~opd_core.solver.ForceField`): wind and point forces
+    forces: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         from .validate import integer
 
         object.__setattr__(self, "bodies", tuple(self.bodies))
         object.__setattr__(self, "colliders", tuple(self.colliders))
+        from .solver.force_fields import as_force_fields
+
+        object.__setattr__(self, "forces", as_force_fields(self.forces))
         where = self.source or "scene"
         if not self.bodies:
             raise InputError(f"{where}: a scene needs at least one [[body]]")
@@ -422,6 +438,8 @@ class Scene:
             add((c.name, c.static_friction, c.dynamic_friction))
             for arr in (c.vertices, c.faces, c.matrix_world, *(_animation_arrays(c.animation))):
                 h.update(b"none" if arr is None else np.ascontiguousarray(arr).tobytes())
+        for force in self.forces:
+            add(force)
         return h.hexdigest()
 
     @classmethod
@@ -447,7 +465,7 @@ def _animation_arrays(animation: Any) -> tuple[Any, ...]:
 
 
 # --------------------------------------------------------------------------- TOML → specs
-_TOP_KEYS = ("solver", "ground", "skinning", "body", "collider")
+_TOP_KEYS = ("solver", "ground", "skinning", "body", "collider", "force")
 _FRAME_KEYS = ("frames", "frame_start", "frame_end")
 _TRANSFORM_KEYS = ("location", "rotation", "scale")
 _GOAL_KEYS = ("goal_weights", "goal_stiffness", "goal_damping", "inherit_velocity")
@@ -761,6 +779,21 @@ def _collider(scene_path: Path, index: int, table: Any) -> ColliderSpec:
         raise InputError(f"{where}: {exc}") from None
 
 
+def _force(scene_path: Path, index: int, table: Any):
+    """One ``[[force]]`` table → :class:`~opd_core.solver.ForceField` (its fields are the keys)."""
+    from .solver.force_fields import ForceField
+
+    where = _Where(scene_path, f"force {index}")
+    table = _table(where, "force", table)
+    if "kind" not in table:
+        raise where.error("kind", "is missing; give kind = \"wind\" or kind = \"point\"")
+    for key in ("direction", "location"):
+        if key in table:
+            _numbers(where, key, table[key], (3,))
+    force, _ = _settings(where, ForceField, table)
+    return force
+
+
 def scene_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] = "scene.toml") -> Scene:
     """Build a :class:`Scene` from parsed TOML; relative mesh paths resolve against ``path``."""
     path = Path(path)
@@ -808,9 +841,14 @@ def scene_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] = "sce
     if not isinstance(raw_colliders, list):
         raise top.error("collider", "must be an array of tables ([[collider]])")
     colliders = [_collider(path, i + 1, c) for i, c in enumerate(raw_colliders)]
+    raw_forces = data.get("force", [])
+    if not isinstance(raw_forces, list):
+        raise top.error("force", "must be an array of tables ([[force]])")
+    forces = [_force(path, i + 1, f) for i, f in enumerate(raw_forces)]
     try:
         return Scene(
             solver=solver, bodies=tuple(bodies), ground=ground, colliders=tuple(colliders),
+            forces=tuple(forces),
             frame_start=frame_start, frame_end=frame_end, skinning=skinning, source=str(path),
         )
     except OPDError as exc:

@@ -104,7 +104,7 @@ import json, sys
 sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
 import solver_graphs as G
 from opd_core.solver import *
-from opd_core.solver import colliders, contacts, goal_springs, integrate, pair_search, shape_matching, supports
+from opd_core.solver import colliders, contacts, forces, goal_springs, integrate, pair_search, shape_matching, supports
 model = Model.build([G.box(2, 2, 2, 0.1)], Material(stiffness=1.0, damping=0.5))
 sim = Simulator(model)
 state = State.rest(model)
@@ -114,7 +114,8 @@ kernels = {{"ground_contacts": contacts.ground_contacts, "find_contacts": pair_s
            "gather_goals": shape_matching.gather_goals, "damping_apply": integrate.damping_apply,
            "rigid_apply": shape_matching.rigid_apply, "goal_project": goal_springs.goal_project,
            "goal_damp": goal_springs.goal_damp, "collider_planes": colliders.collider_planes,
-           "static_supports": supports.static_supports}}
+           "static_supports": supports.static_supports,
+           "apply_force_fields": forces.apply_force_fields, "field_falloff": forces.field_falloff}}
 out = {{k: len(f.signatures) for k, f in kernels.items()}}
 out["stages"] = sim.stage_names()
 print(json.dumps(out))

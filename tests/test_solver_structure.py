@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import solver_graphs as G
 
-from opd_core.solver import Collider, Ground, Material, Model, Simulator, SolverSettings
+from opd_core.solver import Collider, ForceField, Ground, Material, Model, Simulator, SolverSettings
 
 SOLVER = Path(__file__).resolve().parents[1] / "opd_core" / "solver"
 
@@ -88,3 +88,17 @@ def test_a_stage_the_scene_does_not_need_is_not_built(iterations):
     sim = Simulator(model, s)
     assert sim.work.v_pre.shape == (0, 3) and sim.work.shape.shape == (0, 6)
     assert sim.work.pairs.count.shape == (0,) and sim.work.planes.plane.shape == (0, 4)
+
+
+def test_force_fields_are_a_stage_only_in_a_scene_with_forces():
+    """Wind and point forces (issue 18) run first, right after the prediction, and only when
+    the scene has a force field: without one the stage is not in the list (and so its kernels
+    are never compiled: tests/test_solver_determinism.py)."""
+    rigid = Material(stiffness=1.0)
+    box = G.box(2, 2, 2, 0.1, (0.0, 0.0, 1.0))
+    assert "forces" not in " ".join(_names([box], [rigid]))
+    assert not Model.build([box], rigid).stages()["forces"]
+    wind = ForceField(kind="wind", direction=(1.0, 0.0, 0.0))
+    point = ForceField(kind="point", location=(0.0, 0.0, 0.0), strength=-1.0)
+    assert _names([box], [rigid], forces=[wind, point]) == [
+        "forces(1 wind, 1 point)", "rigid_fit", "rigid_poses"]

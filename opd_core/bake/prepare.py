@@ -141,7 +141,8 @@ def build_model(scene: Scene, weights: list[SkinningWeights], tracks: list[Any] 
     tracks = body_tracks(scene) if tracks is None else tracks
     return Model.build([b.graph for b in scene.bodies], [b.material for b in scene.bodies],
                        scene.solver, ground=scene.ground, pins=_pins(scene, weights, tracks),
-                       colliders=_colliders(scene), goals=_goals(scene, tracks))
+                       colliders=_colliders(scene), goals=_goals(scene, tracks),
+                       forces=scene.forces)
 
 
 def _goals(scene: Scene, tracks: list[Any]) -> dict[int, Any] | None:
