@@ -216,6 +216,12 @@ def draw_solver(layout: Any, context: Any) -> None:
     sub = row.row(align=True)
     sub.active = s.use_ground
     sub.prop(s, "ground_height", text="")
+    # force fields (issue 18): the scene's Wind and Force field objects act on every body
+    fields = [o for o in context.scene.objects if getattr(o, "field", None) is not None
+              and o.field.type in {"WIND", "FORCE"} and not o.hide_viewport]
+    if fields:
+        kinds = sorted({o.field.type.title() for o in fields})
+        layout.label(text=f"Force fields: {len(fields)} ({', '.join(kinds)})", icon="FORCE_WIND")
 
 
 def _cache_bytes(obj: Any, frames: int) -> tuple[float, bool]:

@@ -212,6 +212,64 @@ def solver_settings(scene: Any) -> Any:
     )
 
 
+#: Blender field types OPD reads, and the core's kind of each
+FIELD_KINDS = {"WIND": "wind", "FORCE": "point"}
+
+
+def field_objects(scene: Any) -> list[Any]:
+    """The scene's objects with a Wind or Force field (``Object.field.type``); one disabled in
+    viewports (``hide_viewport``, which takes it out of Blender's own simulations too) is not
+    read."""
+    return [o for o in scene.objects
+            if getattr(o, "field", None) is not None and o.field.type in FIELD_KINDS
+            and not o.hide_viewport]
+
+
+def _matrix_at(scene: Any, obj: Any, frame: int) -> np.ndarray:
+    current, subframe = scene.frame_current, scene.frame_subframe
+    if current == frame and subframe == 0.0:
+        return np.array(obj.matrix_world, dtype=np.float64)
+    scene.frame_set(frame)
+    try:
+        return np.array(obj.matrix_world, dtype=np.float64)
+    finally:
+        scene.frame_set(current, subframe=subframe)
+
+
+def force_field(obj: Any, matrix: np.ndarray | None = None) -> Any:
+    """The core's ``ForceField`` of a Wind or Force field object (Blender's ``FieldSettings``):
+    strength, Flow as the drag, noise and seed, the falloff (type, power, min/max distance,
+    radial min/max for tube and cone); the field's z axis is the wind's direction and the
+    axis of a tube or cone. ``matrix`` is its ``matrix_world`` (the current one if None)."""
+    solver = env.core_module("solver")
+    f = obj.field
+    m = np.array(obj.matrix_world, dtype=np.float64) if matrix is None else matrix
+    return solver.ForceField(
+        kind=FIELD_KINDS[f.type],
+        name=obj.name,
+        strength=float(f.strength),
+        direction=tuple(float(a) for a in m[:3, 2]),
+        location=tuple(float(a) for a in m[:3, 3]),
+        drag=float(f.flow),
+        falloff=str(f.falloff_type).lower(),
+        falloff_power=float(f.falloff_power),
+        min_distance=float(f.distance_min) if f.use_min_distance else 0.0,
+        max_distance=float(f.distance_max) if f.use_max_distance else 0.0,
+        radial_power=float(f.radial_falloff),
+        radial_min=float(f.radial_min) if f.use_radial_min else 0.0,
+        radial_max=float(f.radial_max) if f.use_radial_max else 0.0,
+        noise=float(f.noise),
+        seed=int(f.seed),
+    )
+
+
+def force_fields(scene: Any) -> tuple[Any, ...]:
+    """Every Wind and Force field of ``scene`` at its start frame (:func:`force_field`);
+    keyframes on a field after the start frame are not followed."""
+    return tuple(force_field(o, _matrix_at(scene, o, int(scene.frame_start)))
+                 for o in field_objects(scene))
+
+
 def collider_objects(scene: Any) -> list[Any]:
     """The scene's objects whose OPD role is Collider."""
     return [o for o in scene.objects if o.opd.role == "COLLIDER"]
@@ -246,4 +304,5 @@ def build_scene(scene: Any, bodies: Sequence[Any], colliders: Sequence[Any],
         colliders=tuple(collider_spec(o, readings[o.name]) for o in colliders),
         frame_start=int(scene.frame_start),
         frame_end=int(scene.frame_end),
+        forces=force_fields(scene),
     )

@@ -96,6 +96,9 @@ def _assert(checks, name):
     "armature_swung_paddle_pushes_resting_ball",
     "box_rides_a_keyframed_platform",
     "keyframed_velocity_is_inherited_headless",
+    # force fields (issue 18): tests/blender_scripts/bpy_forces_checks.py
+    "force_fields_reach_the_core",
+    "wind_blows_a_ball_at_its_terminal_speed",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

@@ -908,4 +908,9 @@ import bpy_animation_checks  # noqa: E402  (beside this script)
 
 bpy_animation_checks.run(check, results, PKG, os.path.join(work, "animation"))
 
+# ------------------------------------------------------------------ force fields (issue 18)
+import bpy_forces_checks  # noqa: E402  (beside this script)
+
+bpy_forces_checks.run(check, results, PKG, os.path.join(work, "forces"))
+
 finish()
