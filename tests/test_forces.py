@@ -306,3 +306,22 @@ def test_a_resumed_bake_in_noisy_wind_equals_an_uninterrupted_one(wind_scene, tm
     a, b = load_particles(out / PARTICLES_NPZ), load_particles(ref / PARTICLES_NPZ)
     np.testing.assert_array_equal(a["x"], b["x"])
     np.testing.assert_array_equal(a["q"], b["q"])
+
+
+# --------------------------------------------------------------------------- the example
+def test_the_wind_example_blows_and_the_sink_holds(tmp_path):
+    """examples/wind.toml through tools.gallery.wind: the wind pushes the bodies on the ground
+    along +x, the sink holds the ball it caught within its reach, and the picture is drawn."""
+    from tools.gallery import wind
+
+    result = wind.render(tmp_path, tmp_path)
+    numbers = result["numbers"]
+    scene = Scene.load(wind.SCENE)
+    sink = next(f for f in scene.forces if f.kind == "point")
+    start = {b.name: b.matrix_world[:3, 3] for b in scene.bodies}
+    caught = np.asarray(numbers["light_ball"]["end"])
+    assert np.linalg.norm(caught - np.asarray(sink.location)) < sink.max_distance
+    for name in ("ball", "crate"):
+        assert numbers[name]["end"][0] - start[name][0] > 1.0, numbers[name]
+        assert numbers[name]["max_vx"] < numbers["terminal_speed"]  # friction holds them back
+    assert Path(result["picture"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
