@@ -3,7 +3,8 @@
 A substep of length h (Müller & Chentanez 2011, §3, on Position Based Dynamics):
 
 1. the shapes of the substep's start; predict v += h g, p = x + h v, q_p = exp(ω h) q
-   (:class:`~.stages.Prediction`);
+   (:class:`~.stages.Prediction`); with force fields, the exact step of gravity, the fields
+   and their drag instead (:class:`~.stages.ForceFields`, the first stage);
 2. every stage prepares: pin targets, contact candidates (:class:`~.pair_search.PairSearch`,
    collider planes), snapshots of the substep's start;
 3. ``iterations`` times, every stage's position pass, in this order: soft shape matching,
