@@ -29,7 +29,9 @@ Public API (the bake driver, the add-on, the benchmarks and the tests use only t
   (N,) in input order; ``model.stages()`` says which features it uses. Pins: ``{k: indices}``,
   ``{k: (indices, target)}`` or ``{k: Pin(indices, target)}`` with ``target(t) -> (P, 3)``.
   Goals: ``goals={k: Goal(weights, target, stiffness, damping)}``, ``target(t) -> (n_k, 3)``:
-  particles pulled towards an animation (:mod:`.goal_springs`).
+  particles pulled towards an animation (:mod:`.goal_springs`). Forces:
+  ``forces=[ForceField(kind="wind", strength, direction, drag, ...), ...]``: wind and point
+  forces with their drag (:mod:`.force_fields`).
 - :class:`State` ``x, v, q, omega`` (N,3)/(N,3)/(N,4)/(N,3) float64 in input order (object k's
   particles in its graph's order), ``time``; ``State.rest(model, velocity, angular_velocity)``,
   ``copy()``, ``save(path)``, ``State.load(path)``.
