@@ -104,6 +104,9 @@ def _assert(checks, name):
     # plasticity (issue 18): tests/blender_scripts/bpy_plasticity_checks.py
     "plasticity_properties_reach_the_core",
     "clay_ball_bake_stays_flattened",
+    # force fields (issue 18): tests/blender_scripts/bpy_forces_checks.py
+    "force_fields_reach_the_core",
+    "wind_blows_a_ball_at_its_terminal_speed",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

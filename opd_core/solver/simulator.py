@@ -3,7 +3,8 @@
 A substep of length h (Müller & Chentanez 2011, §3, on Position Based Dynamics):
 
 1. the shapes of the substep's start; predict v += h g, p = x + h v, q_p = exp(ω h) q
-   (:class:`~.stages.Prediction`);
+   (:class:`~.stages.Prediction`); with force fields, the exact step of gravity, the fields
+   and their drag instead (:class:`~.stages.ForceFields`, the first stage);
 2. every stage prepares: pin targets, contact candidates (:class:`~.pair_search.PairSearch`,
    collider planes), snapshots of the substep's start;
 3. ``iterations`` times, every stage's position pass, in this order: soft shape matching,
@@ -36,8 +37,8 @@ from . import integrate as I
 from .model import Model
 from .pair_search import PairSearch
 from .settings import SolverSettings
-from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Plasticity, Prediction,
-                     RigidBodyContacts, RigidFit, RigidPoses, SoftShapeMatching)
+from .stages import (Damping, ForceFields, Goals, PairContacts, Pins, PlaneContacts, Plasticity,
+                     Prediction, RigidBodyContacts, RigidFit, RigidPoses, SoftShapeMatching)
 from .state import State
 from .workspace import Workspace
 
@@ -46,6 +47,7 @@ SERIAL_BELOW = 16384
 
 #: The stages in the method's order; a scene builds the ones it needs.
 STAGES = (
+    ForceFields,        # wind and point forces with their drag: the exact step of the prediction
     Pins,               # pinned particles to their targets
     PairSearch,         # pair-contact candidates: hash grid, Verlet lists, narrow phase
     SoftShapeMatching,  # clusters and whole-body fit → XPBD goals of soft particles

@@ -919,4 +919,9 @@ import bpy_plasticity_checks  # noqa: E402  (beside this script)
 
 bpy_plasticity_checks.run(check, results, PKG, os.path.join(work, "plasticity"))
 
+# ------------------------------------------------------------------ force fields (issue 18)
+import bpy_forces_checks  # noqa: E402  (beside this script)
+
+bpy_forces_checks.run(check, results, PKG, os.path.join(work, "forces"))
+
 finish()
