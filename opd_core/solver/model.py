@@ -82,6 +82,22 @@ def _as_goals(goals: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[in
     return out
 
 
+def _as_break_scales(scales: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[int, np.ndarray]:
+    out: dict[int, np.ndarray] = {}
+    for k, value in (scales or {}).items():
+        if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < len(counts):
+            raise InputError(f"break_scales: object index {k!r} is not one of 0..{len(counts) - 1}")
+        w = np.array(value, dtype=np.float64).reshape(-1)
+        if w.size == 1:
+            w = np.full(counts[int(k)], float(w[0]))
+        if w.shape != (counts[int(k)],) or not np.all(np.isfinite(w) & (w >= 0.0)):
+            raise InputError(
+                f"break_scales of object {k}: give {counts[int(k)]} numbers >= 0 (one per "
+                f"particle; 0 = unbreakable, 1 = the material's break_strain)")
+        out[int(k)] = w
+    return out
+
+
 def _morton(x: np.ndarray) -> np.ndarray:
     """63-bit Morton codes of points (21 bits per axis over their bounding box)."""
     lo = x.min(axis=0)
@@ -131,6 +147,7 @@ class Model:
         pins: Mapping[int, Any] | None = None,
         colliders: Sequence[Any] | None = None,
         goals: Mapping[int, Goal] | None = None,
+        break_scales: Mapping[int, Any] | None = None,
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
@@ -138,6 +155,8 @@ class Model:
         static world-space meshes (:class:`~.colliders.Collider`, or objects with ``vertices``,
         ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
         ``goals``: {object index: :class:`Goal`} (particles pulled towards an animation).
+        ``break_scales``: {object index: (n,) numbers >= 0 or one number}, scaling the
+        material's ``break_strain`` per particle (0 = unbreakable; :mod:`.fracture`).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -173,6 +192,9 @@ class Model:
         self.object_count = len(graphs)
         self.pins = _as_pins(pins, counts)
         self.goals = _as_goals(goals, counts)
+        self.break_scales = _as_break_scales(break_scales, counts)
+        # what :meth:`without_edges` rebuilds the model from (fracture)
+        self.colliders_in = colliders
 
         # ---- input-order concatenation, global body ids
         body_in = []
@@ -326,6 +348,12 @@ class Model:
         self.goal_damping_s = np.where(goal_w > 0.0, goal_damping, 0.0)
         self.uses_goals = bool(np.any(self.goal_stiffness_s > 0.0)
                                or np.any(self.goal_damping_s > 0.0))
+        # ---- fracture: each particle's break strain (material × its scale; 0 = never breaks)
+        scale = np.ones(n)
+        for k, values in self.break_scales.items():
+            scale[inv[np.arange(counts[k]) + self.object_offsets[k]]] = values
+        self.break_strain_s = mat_of("break_strain") * scale
+        self.uses_fracture = bool(np.any(self.break_strain_s > 0.0))
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
         self.max_radius = float(radii.max())
         self.bound_s = radii.max(axis=1)
@@ -385,7 +413,16 @@ class Model:
             "damping": self.uses_damping,
             "pins": self.uses_pins,
             "goals": self.uses_goals,
+            "fracture": self.uses_fracture,
         }
+
+    def without_edges(self, graphs: Sequence[ParticleGraph]) -> "Model":
+        """The model of the same scene with each object's graph replaced by ``graphs`` (the same
+        particles, fewer edges: :func:`.fracture.cut_graph`); pins, goals, colliders, ground and
+        break scales carry over, so a fractured body's pieces get their own bodies."""
+        return Model.build(graphs, self.materials, self.settings, ground=self.ground,
+                           pins=self.pins, colliders=self.colliders_in, goals=self.goals,
+                           break_scales=self.break_scales)
 
     def to_solver_order(self, a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.asarray(a)[self.perm])

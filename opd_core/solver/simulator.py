@@ -11,7 +11,10 @@ A substep of length h (Müller & Chentanez 2011, §3, on Position Based Dynamics
    as bodies, rigid particles to their bodies' poses;
 4. v = (p − x)/h, ω from the shortest arc, x = p; every stage's velocity pass: restitution of
    plane contacts, no speed from pair push-outs, the rigid bodies' sequential impulses, damping;
-5. the stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
+5. fracture: edges that reached their break strain are taken out of their objects' graphs and
+   the model is rebuilt without them (:meth:`Simulator._fracture`), so the pieces are bodies of
+   their own from the next substep on;
+6. the stability guard (outside fastmath): NaN, Inf or |v| > max_speed stops the frame with a
    :class:`~opd_core.errors.StabilityError`; the state passed in is then left as it was.
 
 The list of stages is :data:`STAGES`; a scene builds only those it needs
@@ -36,8 +39,8 @@ from . import integrate as I
 from .model import Model
 from .pair_search import PairSearch
 from .settings import SolverSettings
-from .stages import (Damping, Goals, PairContacts, Pins, PlaneContacts, Prediction, RigidBodyContacts,
-                     RigidFit, RigidPoses, SoftShapeMatching)
+from .stages import (Damping, Fracture, Goals, PairContacts, Pins, PlaneContacts, Prediction,
+                     RigidBodyContacts, RigidFit, RigidPoses, SoftShapeMatching)
 from .state import State
 from .workspace import Workspace
 
@@ -56,6 +59,7 @@ STAGES = (
     RigidBodyContacts,  # unpinned rigid bodies meet contacts as bodies
     RigidPoses,         # rigid particles follow their bodies
     Damping,            # PBD damping of non-rigid motion
+    Fracture,           # edges that reached their break strain break (the model is rebuilt)
 )
 
 
@@ -84,8 +88,16 @@ class Simulator:
     """
 
     def __init__(self, model: Model, settings: SolverSettings | None = None):
+        self.settings = settings or model.settings
+        #: per object: the (P, 2) graph-local edges that broke, in the order they broke
+        self.broken_edges: dict[int, list[np.ndarray]] = {}
+        #: the breaks: {"frame", "substep", "object", "edges"} each, in order
+        self.breaks: list[dict] = []
+        self._build(model)
+
+    def _build(self, model: Model) -> None:
         self.model = model
-        self.settings = s = settings or model.settings
+        s = self.settings
         kinds = [kind for kind in STAGES if kind.needed(model, s)]
         arrays = Prediction.workspace_arrays(model, s).union(
             *(kind.workspace_arrays(model, s) for kind in kinds))
@@ -95,6 +107,7 @@ class Simulator:
         self.prediction = Prediction(model, s, self.work)
         self.stages = tuple(kind(model, s, self.work) for kind in kinds)
         self._soft = next((st for st in self.stages if isinstance(st, SoftShapeMatching)), None)
+        self._fracture_stage = next((st for st in self.stages if isinstance(st, Fracture)), None)
 
     # ------------------------------------------------------------------ public
     def stage_names(self) -> list[str]:
@@ -129,14 +142,19 @@ class Simulator:
 
     # ------------------------------------------------------------------ internals
     def _step(self, state: State, frame: int) -> StepStats:
-        work, s = self.work, self.settings
-        work.load(state)
+        s = self.settings
+        self.work.load(state)
         for sub in range(s.substeps):
             self._substep(state.time + sub * self.h)
+            work = self.work
             bad = self.launch(I.first_unstable, work.x, work.v, work.q, s.max_speed)
             if bad >= 0:
                 self._raise_unstable(bad, frame, sub)
-        work.store(state)
+            if self._fracture_stage is not None:
+                broken = self._fracture_stage.take_broken()
+                if broken.shape[0]:
+                    self._fracture(broken, state, frame, sub)
+        self.work.store(state)
         state.time += s.substeps * self.h
         return self._stats(frame)
 
@@ -152,6 +170,51 @@ class Simulator:
         work.update_velocities()                   # 4. v = (p − x)/h, then velocity passes
         for stage in self.stages:
             stage.velocities(work)
+
+    def _fracture(self, broken_s: np.ndarray, state: State, frame: int, sub: int) -> None:
+        """Rebuild the model without the edges ``broken_s`` (P, 2) (solver order) at the end of
+        substep ``sub``, carrying the workspace's state over (through ``state``, input order)."""
+        model = self.model
+        dropped = self.work.dropped_contacts
+        self.work.store(state)
+        ends = model.perm[broken_s]  # input order
+        obj = model.object_of_particle[ends[:, 0]]
+        graphs = list(model.graphs)
+        from .fracture import cut_graph
+
+        for k in np.unique(obj):
+            local = np.sort(ends[obj == k] - model.object_offsets[k], axis=1)
+            local = local[np.lexsort((local[:, 1], local[:, 0]))]
+            graphs[k] = cut_graph(graphs[k], local)
+            self.broken_edges.setdefault(int(k), []).append(local)
+            self.breaks.append({"frame": int(frame), "substep": int(sub + 1), "object": int(k),
+                                "edges": int(local.shape[0])})
+        self._build(model.without_edges(graphs))
+        self.work.load(state)
+        self.work.dropped_contacts = dropped
+
+    def fracture_record(self) -> dict:
+        """What resuming needs of the fracture (JSON data): the broken edges per object and
+        the breaks (see :meth:`restore_fracture`)."""
+        return {"broken_edges": {str(k): np.concatenate(v).tolist()
+                                 for k, v in sorted(self.broken_edges.items())},
+                "breaks": [dict(b) for b in self.breaks]}
+
+    def restore_fracture(self, record: dict) -> None:
+        """Take the broken edges of :meth:`fracture_record` out of this model's graphs (a
+        resumed bake then simulates the pieces the uninterrupted one had at that frame)."""
+        from .fracture import cut_graph
+
+        edges = {int(k): np.asarray(v, dtype=np.int64).reshape(-1, 2)
+                 for k, v in (record or {}).get("broken_edges", {}).items()}
+        if not edges:
+            return
+        graphs = list(self.model.graphs)
+        for k, pairs in sorted(edges.items()):
+            graphs[k] = cut_graph(graphs[k], pairs)
+            self.broken_edges[k] = [pairs]
+        self.breaks = [dict(b) for b in record.get("breaks", [])]
+        self._build(self.model.without_edges(graphs))
 
     def _stats(self, frame: int) -> StepStats:
         work, s = self.work, self.settings

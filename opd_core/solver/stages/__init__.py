@@ -2,6 +2,7 @@
 
 from .base import Stage
 from .damping import Damping
+from .fracture import Fracture
 from .goals import Goals
 from .pairs import PairContacts
 from .pins import Pins
@@ -11,4 +12,4 @@ from .rigid import RigidBodyContacts, RigidFit, RigidPoses
 from .soft import SoftShapeMatching
 
 __all__ = ["Stage", "Prediction", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts", "PairContacts",
-           "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping"]
+           "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping", "Fracture"]
