@@ -29,6 +29,8 @@ A scene file (``tomllib``) describes what the Blender add-on describes from its 
     goal_stiffness = 0.5     # 0..1, like stiffness
     goal_damping = 0.1       # 0..1
     inherit_velocity = true  # start with the animation's velocity and spin (plus velocity)
+    break_strain = 0.05      # a Material field: edges stretched 5 % break (0 = never)
+    break_weights = "w.npy"  # 0..1 how breakable each vertex's region is (0 = never), or a number
     [body.generator]         # GeneratorSettings fields: max_radius, num_candidate_centers, ...
 
     [[collider]]             # optional meshes: name, mesh, location, rotation, scale, friction,
@@ -175,6 +177,10 @@ class BodySpec:
     inherit_velocity : bool
         Start with the velocity and spin the animation has at the start frame (plus
         ``velocity`` and ``angular_velocity``).
+    break_weights : float or (V,) float64
+        How breakable each vertex's region is, 0..1: its particles' break strain is the
+        material's ``break_strain`` / weight (1, the default: the material's; 0.5: twice as
+        tough; 0: never breaks). Only read when the material's ``break_strain`` > 0.
     graph : ParticleGraph or None
         A graph already generated for this body **in world space**; skips generation.
     source : str
@@ -195,6 +201,7 @@ class BodySpec:
     goal_stiffness: float = D.GOAL_STIFFNESS
     goal_damping: float = D.GOAL_DAMPING
     inherit_velocity: bool = D.INHERIT_VELOCITY
+    break_weights: Any = 1.0
     graph: Any = None
     source: str = ""
 
@@ -221,6 +228,23 @@ class BodySpec:
                 raise InputError(f"{label}: pin_vertices must lie in 0..{v.shape[0] - 1}")
             object.__setattr__(self, "pin_vertices", pins)
         self._check_animation(label, v.shape[0])
+        self._check_break_weights(label, v.shape[0])
+
+    def _check_break_weights(self, label: str, vertex_count: int) -> None:
+        try:
+            w = np.array(self.break_weights, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{label}: break_weights must be a number or an array of numbers") from None
+        if w.ndim != 0 and w.shape != (vertex_count,):
+            raise InputError(
+                f"{label}: break_weights must be one number or one per vertex ({vertex_count}), "
+                f"got shape {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0.0) or np.any(w > 1.0):
+            bad = float(w.reshape(-1)[np.argmax(~np.isfinite(w.reshape(-1)) | (w.reshape(-1) < 0.0)
+                                                | (w.reshape(-1) > 1.0))])
+            raise InputError(f"{label}: break_weights = {bad!r} must lie in 0..1 (0 never breaks, "
+                             f"1 breaks at break_strain)")
+        object.__setattr__(self, "break_weights", float(w) if w.ndim == 0 else w)
 
     def _check_animation(self, label: str, vertex_count: int) -> None:
         from .animation import Animation
@@ -413,7 +437,8 @@ class Scene:
                  b.goal_stiffness, b.goal_damping, b.inherit_velocity))
             anim = b.animation
             for arr in (b.vertices, b.faces, b.matrix_world, b.pin_vertices,
-                        np.asarray(b.goal_weights), *(_animation_arrays(anim))):
+                        np.asarray(b.goal_weights), np.asarray(b.break_weights),
+                        *(_animation_arrays(anim))):
                 h.update(b"none" if arr is None else np.ascontiguousarray(arr).tobytes())
             if b.graph is not None:
                 for name in ("x", "q", "radii", "m", "nbr_ptr", "nbr_idx", "body", "normal"):
@@ -452,7 +477,7 @@ _FRAME_KEYS = ("frames", "frame_start", "frame_end")
 _TRANSFORM_KEYS = ("location", "rotation", "scale")
 _GOAL_KEYS = ("goal_weights", "goal_stiffness", "goal_damping", "inherit_velocity")
 _BODY_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "velocity", "angular_velocity", "pin_vertices",
-              "density", "friction", "generator", "animation", *_GOAL_KEYS)
+              "density", "friction", "generator", "animation", *_GOAL_KEYS, "break_weights")
 _COLLIDER_KEYS = ("name", "mesh", *_TRANSFORM_KEYS, "static_friction", "dynamic_friction", "friction",
                   "animation")
 
@@ -707,23 +732,25 @@ def _animation(where: _Where, scene_path: Path, table: Mapping[str, Any]):
 
 def _animation_fields(where: _Where, scene_path: Path, table: Mapping[str, Any],
                       vertex_count: int) -> dict[str, Any]:
-    """animation, goal_weights (a number or a .npy of shape (V,)), goal_stiffness,
-    goal_damping and inherit_velocity of a [[body]]."""
+    """animation, goal_weights and break_weights (each a number or a .npy of shape (V,)),
+    goal_stiffness, goal_damping and inherit_velocity of a [[body]]."""
     out: dict[str, Any] = {"animation": _animation(where, scene_path, table)}
-    if "goal_weights" in table:
-        raw = table["goal_weights"]
+    for key in ("goal_weights", "break_weights"):
+        if key not in table:
+            continue
+        raw = table[key]
         if isinstance(raw, str):
             path = scene_path.parent / raw
             try:
                 weights = np.load(path, allow_pickle=False)
             except (OSError, ValueError) as exc:
-                raise where.error("goal_weights", f"= {raw!r} is not a readable .npy file ({exc})") from None
+                raise where.error(key, f"= {raw!r} is not a readable .npy file ({exc})") from None
             if weights.shape != (vertex_count,):
-                raise where.error("goal_weights", f"= {raw!r} has shape {weights.shape}; it needs "
+                raise where.error(key, f"= {raw!r} has shape {weights.shape}; it needs "
                                   f"one weight per vertex ({vertex_count},)")
-            out["goal_weights"] = weights
+            out[key] = weights
         else:
-            out["goal_weights"] = _number(where, "goal_weights", raw)
+            out[key] = _number(where, key, raw)
     for key in ("goal_stiffness", "goal_damping"):
         if key in table:
             out[key] = _number(where, key, table[key])

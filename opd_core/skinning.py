@@ -345,6 +345,34 @@ class SkinningWeights:
 _CHUNK = 1 << 16
 
 
+def restrict_to_pieces(weights: SkinningWeights, piece: np.ndarray) -> SkinningWeights:
+    """``weights`` with every vertex bound to one piece of a fractured body (:mod:`.solver.fracture`).
+
+    ``piece`` (N,) int is the piece (body label) of each particle. Each vertex keeps only its
+    influences in the piece that holds most of its weight (ties: the piece of its heaviest
+    influence), renormalised, heaviest first, so no vertex is stretched between two pieces: a
+    face whose vertices went to different pieces spans the crack (it stretches across the gap).
+    """
+    idx, w = weights.indices, weights.weights
+    nv = idx.shape[0]
+    rows = np.arange(nv)[:, None]
+    p = np.asarray(piece, dtype=np.int64)[idx]                     # (V, K) piece of each influence
+    same = p[:, :, None] == p[:, None, :]                          # (V, K, K)
+    held = (w[:, None, :] * same).sum(axis=2)                      # (V, K) weight of its piece
+    best = np.argmax(held, axis=1)                                 # first maximum: heaviest first
+    keep = p == p[np.arange(nv), best][:, None]
+    w2 = np.where(keep, w, 0.0)
+    cut = np.any(~keep & (w > 0.0), axis=1)  # rows wholly in one piece keep their bits
+    w2[cut] /= w2[cut].sum(axis=1, keepdims=True)
+    order = np.argsort(-w2, axis=1, kind="stable")
+    w2 = w2[rows, order]
+    i2 = idx[rows, order]
+    i2 = np.where(w2 > 0.0, i2, i2[:, :1])
+    return SkinningWeights(weights.rest_vertices, np.ascontiguousarray(i2),
+                           np.ascontiguousarray(w2), weights.rest_x, weights.rest_q,
+                           {**weights.meta, "pieces": int(np.unique(p).size)})
+
+
 def _chunk_weights(verts, px, size, tree, cluster, body, kmax: int, falloff: float):
     """Indices and weights of one chunk of vertices (see :meth:`SkinningWeights.compute`)."""
     n = px.shape[0]

@@ -148,11 +148,14 @@ def bake(
 
         state = State.load(ckpt.state_path) if ckpt is not None else prepared.rest_state()
         sim = Simulator(prepared.model, scene.solver)
+        if ckpt is not None and "fracture" in ckpt.extra:  # the pieces at the checkpoint
+            sim.restore_fracture(ckpt.extra["fracture"])
         log("compiling the solver")
         compile_s = float(sim.compile() or 0.0)
         check_cancel("before the first frame")
         # ---- 2. open the outputs
         outputs = BakeOutputs(out, work, prepared, method, ckpt)
+        outputs.follow_pieces(sim.model)
         # ---- 3. run the frames
         run = _run_frames(scene, sim, state, outputs, fingerprint, checkpoint_every, progress,
                           check_cancel, t_start)
@@ -175,6 +178,7 @@ class _Run:
     stepped: int
     start_done: int
     t_frames: float
+    fracture: list[dict[str, Any]] | None = None
 
 
 def _checked(scene: Any, skinning: str | None, checkpoint_every: Any) -> tuple[Scene, str, int]:
@@ -224,10 +228,12 @@ def _run_frames(scene: Scene, sim, state, outputs: BakeOutputs, fingerprint: str
     t_frames = time.perf_counter()
     stepped = 0
     start_done = outputs.frames_done
+    fracture = sim.model.uses_fracture
     while outputs.frames_done < total:
         check_cancel(f"after {outputs.frames_done} of {total} frames")
         frame_number = scene.frame_start + outputs.frames_done
         t = time.perf_counter()
+        breaks = len(sim.breaks)
         try:
             stats = sim.step(state, frame_number)
         except StabilityError as exc:
@@ -235,17 +241,45 @@ def _run_frames(scene: Scene, sim, state, outputs: BakeOutputs, fingerprint: str
             if getattr(exc, "frame", -1) in (-1, None):
                 exc.frame = frame_number
             break
+        if len(sim.breaks) > breaks:  # a body broke: its vertices follow its pieces
+            outputs.follow_pieces(sim.model)
         step_s = time.perf_counter() - t
         outputs.write_frame(state, {**_stats_dict(stats), "step_s": step_s, "frame": frame_number}, t)
         stepped += 1
         done = outputs.frames_done
         if checkpoint_every and (done - 1) % checkpoint_every == 0 and done < total:
-            outputs.checkpoint(fingerprint, state)
+            outputs.checkpoint(fingerprint, state,
+                               {"fracture": sim.fracture_record()} if fracture else None)
         if progress:
             elapsed = time.perf_counter() - t_start
             rate = (time.perf_counter() - t_frames) / max(stepped, 1)
             progress(done, total, elapsed, rate * (total - done))
-    return _Run(guard, stepped, start_done, t_frames)
+    return _Run(guard, stepped, start_done, t_frames,
+                fracture_json(scene, sim, outputs) if fracture else None)
+
+
+def fracture_json(scene: Scene, sim, outputs: BakeOutputs) -> list[dict[str, Any]]:
+    """Per breakable body: its pieces (particles and vertices of each) and its breaks (the
+    frame, substep and edges of each), for ``bake.json``."""
+    from ..solver.fracture import pieces
+
+    out = []
+    model = sim.model
+    for k, body in enumerate(scene.bodies):
+        if not body.material.breakable:
+            continue
+        graph = model.graphs[k]
+        piece_of_vertex = graph.body[outputs.weights[k].indices[:, 0]]
+        out.append({
+            "name": body.name,
+            "pieces": graph.body_count,
+            "piece_particles": [int(p.size) for p in pieces(graph.body)],
+            "piece_vertices": np.bincount(piece_of_vertex, minlength=graph.body_count).tolist(),
+            "broken_edges": int(sum(p.shape[0] for p in sim.broken_edges.get(k, []))),
+            "breaks": [{"frame": b["frame"], "substep": b["substep"], "edges": b["edges"]}
+                       for b in sim.breaks if b["object"] == k],
+        })
+    return out
 
 
 def _publish(scene: Scene, prepared: Prepared, outputs: BakeOutputs, run: _Run, method: str,
@@ -281,6 +315,8 @@ def _publish(scene: Scene, prepared: Prepared, outputs: BakeOutputs, run: _Run, 
         "warnings": bake_warnings,
         "resumed_from": None if ckpt is None else ckpt.frames_done,
     }
+    if run.fracture is not None:
+        header["fracture"] = run.fracture
     bake_json = outputs.publish_manifest(header)
     return BakeResult(
         frames_done=done, pc2_paths=pc2_paths, bake_json=bake_json, warnings=bake_warnings,

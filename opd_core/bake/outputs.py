@@ -32,7 +32,7 @@ from ..checkpoint import CHECKPOINT_JSON, Checkpoint, save_checkpoint
 from ..errors import InputError
 from ..filenames import unique_file_names
 from ..pc2 import Pc2Writer
-from ..skinning import skin
+from ..skinning import restrict_to_pieces, skin
 from ..solver.colliders import build_triangle_grid, keep_points_out, triangle_corners
 
 WORK_DIR = ".opd_bake"
@@ -111,6 +111,8 @@ class BakeOutputs:
                                          for key in ("x", "q", "frames"))
         self._streams = [self._x, self._q, self._stats]
         self._vertices = [np.empty((b.vertices.shape[0], 3)) for b in scene.bodies]
+        #: per body: the skinning weights in use (bound to pieces once a body broke)
+        self.weights = list(prepared.weights)
         self._rigid = [b.material.rigid for b in scene.bodies]  # lifted as a whole
         # how far a skinned vertex may lie past its particles' ellipsoids (collider push-out)
         self._reach = 2.0 * prepared.model.max_radius
@@ -133,13 +135,13 @@ class BakeOutputs:
             a, b = offsets[k], offsets[k + 1]
             to_local = prepared.to_local_at(k, frame)
             if grid is None or self._rigid[k]:
-                skin(self.method, prepared.weights[k], x[a:b], q[a:b], to_local=to_local,
+                skin(self.method, self.weights[k], x[a:b], q[a:b], to_local=to_local,
                      out=self._vertices[k], floors=self._floors, whole=self._rigid[k])
             else:
                 # a soft body's mesh kept out of the colliders too, in world space
-                world = skin(self.method, prepared.weights[k], x[a:b], q[a:b],
+                world = skin(self.method, self.weights[k], x[a:b], q[a:b],
                              floors=self._floors)
-                sides = x[a:b][prepared.weights[k].indices[:, 0]]
+                sides = x[a:b][self.weights[k].indices[:, 0]]
                 keep_points_out(world, sides, self._reach, grid)
                 np.matmul(world, to_local[:3, :3].T, out=self._vertices[k])
                 self._vertices[k] += to_local[:3, 3]
@@ -166,13 +168,21 @@ class BakeOutputs:
         return build_triangle_grid(model.colliders, 0.0, tris=tris,
                                    cell=1.0 / model.collider_grid.inv_cell)
 
-    def checkpoint(self, fingerprint: str, state) -> None:
-        """Commit a checkpoint: ``state`` after the frames written so far, and every stream's
-        length (a resume cuts the streams back to it)."""
+    def follow_pieces(self, model) -> None:
+        """Bind every vertex of a body that broke to one of its pieces (the bodies of its graph
+        in ``model``, :func:`~opd_core.skinning.restrict_to_pieces`)."""
+        for k, graph in enumerate(model.graphs):
+            if graph.body_count > self.prepared.graphs[k].body_count:
+                self.weights[k] = restrict_to_pieces(self.prepared.weights[k], graph.body)
+
+    def checkpoint(self, fingerprint: str, state, extra: dict[str, Any] | None = None) -> None:
+        """Commit a checkpoint: ``state`` after the frames written so far, every stream's
+        length (a resume cuts the streams back to it) and ``extra`` (JSON: the fracture)."""
         for w in self.writers:
             w.flush()
         save_checkpoint(self.work, fingerprint, self.frames_done, state,
-                        {"x": self._x.tell(), "q": self._q.tell(), "frames": self._stats.tell()})
+                        {"x": self._x.tell(), "q": self._q.tell(), "frames": self._stats.tell()},
+                        extra)
 
     def stats_path(self) -> Path:
         return self.work / _STREAMS["frames"]

@@ -141,7 +141,24 @@ def build_model(scene: Scene, weights: list[SkinningWeights], tracks: list[Any] 
     tracks = body_tracks(scene) if tracks is None else tracks
     return Model.build([b.graph for b in scene.bodies], [b.material for b in scene.bodies],
                        scene.solver, ground=scene.ground, pins=_pins(scene, weights, tracks),
-                       colliders=_colliders(scene), goals=_goals(scene, tracks))
+                       colliders=_colliders(scene), goals=_goals(scene, tracks),
+                       break_weights=_break_weights(scene))
+
+
+def _break_weights(scene: Scene) -> dict[int, Any] | None:
+    """Per breakable body painted per vertex: its particles' break weights (the mean over
+    their nearest vertices, as goal weights are)."""
+    from ..tracks import particle_values
+
+    out = {}
+    for k, body in enumerate(scene.bodies):
+        w = np.asarray(body.break_weights, dtype=np.float64)
+        if not body.material.breakable or (w.ndim == 0 and float(w) == 1.0):
+            continue
+        g = body.graph
+        out[k] = (float(w) if w.ndim == 0 else
+                  np.clip(particle_values(w, g.x, g.radii.max(axis=1), body.world_vertices()), 0.0, 1.0))
+    return out or None
 
 
 def _goals(scene: Scene, tracks: list[Any]) -> dict[int, Any] | None:

@@ -2,9 +2,9 @@
 
 An edge (i, j) of a breakable body has the rest length L̄ = |x̄_i − x̄_j| and the strain
 ε = |x_i − x_j| / L̄ − 1 (dimensionless: 0.1 = stretched by 10 %; a compressed edge has ε < 0
-and never breaks). It breaks when ε reaches its break strain ε_b = ``break_strain`` × the
-smaller break scale of its two particles (:attr:`~.model.Model.break_strain_s`; a scale of 0
-makes a region unbreakable). The shape matching of a soft body's clusters (Müller & Chentanez
+and never breaks). It breaks when ε reaches its break strain ε_b, the smaller of its two particles'
+(:attr:`~.model.Model.break_strain_s`: the material's ``break_strain`` over the particle's break
+weight, so a weight of 0.5 makes a region twice as tough and 0 unbreakable). The shape matching of a soft body's clusters (Müller & Chentanez
 2011, §4) holds its edges near their rest length, so ε measures how far a load bends or
 stretches the body beyond what its stiffness resists.
 
@@ -57,12 +57,14 @@ def breakable_edges(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     """The edges of ``model`` that can break, each once (i < j, solver order).
 
     Returns (edge_i, edge_j, rest_length, break_strain), each (E,): the particles, the rest
-    length L̄ (m) and the break strain ε_b = the smaller of the two particles' (> 0).
+    length L̄ (m) and the break strain ε_b = the smaller of the two particles' (> 0; an edge with
+    an unbreakable particle, ε = 0, is left out).
     """
     ptr, idx = model.nbr_ptr_s, model.nbr_idx_s
     rows = np.repeat(np.arange(model.particle_count, dtype=np.int64), np.diff(ptr))
-    eps = np.minimum(model.break_strain_s[rows], model.break_strain_s[idx])
-    keep = (rows < idx) & (eps > 0.0)
+    a, b = model.break_strain_s[rows], model.break_strain_s[idx]
+    eps = np.minimum(a, b)
+    keep = (rows < idx) & (a > 0.0) & (b > 0.0)
     i, j = rows[keep], idx[keep]
     rest = np.linalg.norm(model.x_rest_s[i] - model.x_rest_s[j], axis=1)
     return i, j, rest, eps[keep]

@@ -82,17 +82,17 @@ def _as_goals(goals: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[in
     return out
 
 
-def _as_break_scales(scales: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[int, np.ndarray]:
+def _as_break_weights(weights: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[int, np.ndarray]:
     out: dict[int, np.ndarray] = {}
-    for k, value in (scales or {}).items():
+    for k, value in (weights or {}).items():
         if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < len(counts):
-            raise InputError(f"break_scales: object index {k!r} is not one of 0..{len(counts) - 1}")
+            raise InputError(f"break_weights: object index {k!r} is not one of 0..{len(counts) - 1}")
         w = np.array(value, dtype=np.float64).reshape(-1)
         if w.size == 1:
             w = np.full(counts[int(k)], float(w[0]))
-        if w.shape != (counts[int(k)],) or not np.all(np.isfinite(w) & (w >= 0.0)):
+        if w.shape != (counts[int(k)],) or not np.all((w >= 0.0) & (w <= 1.0)):
             raise InputError(
-                f"break_scales of object {k}: give {counts[int(k)]} numbers >= 0 (one per "
+                f"break_weights of object {k}: give {counts[int(k)]} numbers in 0..1 (one per "
                 f"particle; 0 = unbreakable, 1 = the material's break_strain)")
         out[int(k)] = w
     return out
@@ -147,7 +147,7 @@ class Model:
         pins: Mapping[int, Any] | None = None,
         colliders: Sequence[Any] | None = None,
         goals: Mapping[int, Goal] | None = None,
-        break_scales: Mapping[int, Any] | None = None,
+        break_weights: Mapping[int, Any] | None = None,
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
@@ -155,8 +155,9 @@ class Model:
         static world-space meshes (:class:`~.colliders.Collider`, or objects with ``vertices``,
         ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
         ``goals``: {object index: :class:`Goal`} (particles pulled towards an animation).
-        ``break_scales``: {object index: (n,) numbers >= 0 or one number}, scaling the
-        material's ``break_strain`` per particle (0 = unbreakable; :mod:`.fracture`).
+        ``break_weights``: {object index: (n,) numbers in 0..1 or one number}: how breakable
+        each particle is; its break strain is the material's ``break_strain`` / weight (1: the
+        material's, 0.5: twice as tough, 0: unbreakable; :mod:`.fracture`).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -192,7 +193,7 @@ class Model:
         self.object_count = len(graphs)
         self.pins = _as_pins(pins, counts)
         self.goals = _as_goals(goals, counts)
-        self.break_scales = _as_break_scales(break_scales, counts)
+        self.break_weights = _as_break_weights(break_weights, counts)
         # what :meth:`without_edges` rebuilds the model from (fracture)
         self.colliders_in = colliders
 
@@ -348,11 +349,13 @@ class Model:
         self.goal_damping_s = np.where(goal_w > 0.0, goal_damping, 0.0)
         self.uses_goals = bool(np.any(self.goal_stiffness_s > 0.0)
                                or np.any(self.goal_damping_s > 0.0))
-        # ---- fracture: each particle's break strain (material × its scale; 0 = never breaks)
-        scale = np.ones(n)
-        for k, values in self.break_scales.items():
-            scale[inv[np.arange(counts[k]) + self.object_offsets[k]]] = values
-        self.break_strain_s = mat_of("break_strain") * scale
+        # ---- fracture: each particle's break strain (the material's / its weight; 0 = never)
+        breakable = np.ones(n)
+        for k, values in self.break_weights.items():
+            breakable[inv[np.arange(counts[k]) + self.object_offsets[k]]] = values
+        material_strain = mat_of("break_strain")
+        self.break_strain_s = np.where(breakable > 0.0,
+                                       material_strain / np.where(breakable > 0.0, breakable, 1.0), 0.0)
         self.uses_fracture = bool(np.any(self.break_strain_s > 0.0))
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
         self.max_radius = float(radii.max())
@@ -419,10 +422,10 @@ class Model:
     def without_edges(self, graphs: Sequence[ParticleGraph]) -> "Model":
         """The model of the same scene with each object's graph replaced by ``graphs`` (the same
         particles, fewer edges: :func:`.fracture.cut_graph`); pins, goals, colliders, ground and
-        break scales carry over, so a fractured body's pieces get their own bodies."""
+        break weights carry over, so a fractured body's pieces get their own bodies."""
         return Model.build(graphs, self.materials, self.settings, ground=self.ground,
                            pins=self.pins, colliders=self.colliders_in, goals=self.goals,
-                           break_scales=self.break_scales)
+                           break_weights=self.break_weights)
 
     def to_solver_order(self, a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.asarray(a)[self.perm])

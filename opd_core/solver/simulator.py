@@ -120,6 +120,8 @@ class Simulator:
         state = State.rest(self.model)
         self.work.load(state)
         self._substep(state.time)
+        if self._fracture_stage is not None:
+            self._fracture_stage.take_broken()  # the rest state breaks nothing; it only compiles
         w = self.work
         I.first_unstable(w.x, w.v, w.q, self.settings.max_speed)
         I.frame_energies(w.x, w.v, self.model.m_s, *self.settings.gravity)
