@@ -255,3 +255,71 @@ def test_the_fracture_kernel_is_not_compiled_for_a_scene_without_break_strain():
     out = _run(UNBROKEN, 2)
     assert out["compiled"] == 0
     assert not any(n.startswith("fracture") for n in out["stages"])
+
+
+# --------------------------------------------------------------------------- the bake
+def slab_scene(frames: int = 16):
+    """The brittle slab and the ridge as a scene (the slab's graph given, a subdivided box mesh
+    around it), baked at 24 fps."""
+    import trimesh
+
+    from opd_core.scene import BodySpec, ColliderSpec, Scene
+
+    box = trimesh.creation.box(extents=(0.6, 0.15, 0.1))
+    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, 0.04)
+    v = np.asarray(v) + [0.0, 0.0, 0.475]
+    r = ridge()
+    body = BodySpec(name="slab", vertices=v, faces=np.asarray(f, dtype=np.int64),
+                    material=Material(stiffness=0.5, break_strain=0.03), graph=slab())
+    return Scene(solver=SETTINGS, bodies=(body,), ground=Ground(),
+                 colliders=(ColliderSpec("ridge", r.vertices, r.faces),),
+                 frame_start=1, frame_end=frames)
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    from opd_core.bake import bake
+
+    out = tmp_path_factory.mktemp("fracture_bake")
+    scene = slab_scene()
+    return scene, out, bake(scene, out)
+
+
+def test_bake_json_reports_the_pieces_and_the_frames_of_the_breaks(baked):
+    from opd_core.bake import BAKE_JSON
+    from opd_core.pc2 import read_pc2
+
+    scene, out, result = baked
+    report = json.loads((out / BAKE_JSON).read_text())
+    (body,) = report["fracture"]
+    assert body["name"] == "slab" and body["pieces"] >= 2
+    assert sum(body["piece_particles"]) == 72 == len(slab().x)
+    vertex_count = scene.bodies[0].vertices.shape[0]
+    assert sum(body["piece_vertices"]) == vertex_count
+    assert all(n > 0 for n in body["piece_vertices"][:2])
+    frames = [b["frame"] for b in body["breaks"]]
+    assert frames == sorted(frames) and 1 < frames[0] <= 16
+    assert body["broken_edges"] == sum(b["edges"] for b in body["breaks"])
+    # the mesh follows the pieces: the two halves' vertices end on either side of the ridge
+    pc = read_pc2(result.pc2_paths["slab"]).positions[-1]
+    assert pc[:, 0].min() < -0.2 and pc[:, 0].max() > 0.2
+    assert np.all(np.isfinite(pc))
+
+
+def test_a_bake_resumed_after_the_break_is_bit_identical(baked, tmp_path):
+    from opd_core.bake import BAKE_JSON, PARTICLES_NPZ, bake, load_particles
+    from opd_core.errors import BakeCancelled
+
+    scene, ref, _ = baked
+    first_break = json.loads((ref / BAKE_JSON).read_text())["fracture"][0]["breaks"][0]["frame"]
+    frames = []
+    with pytest.raises(BakeCancelled):
+        bake(scene, tmp_path, checkpoint_every=2, progress=lambda d, *a: frames.append(d),
+             cancel=lambda: len(frames) >= 14)
+    result = bake(scene, tmp_path, checkpoint_every=2, resume=True)
+    assert result.resumed_from is not None and result.resumed_from > first_break
+    assert (tmp_path / "slab.pc2").read_bytes() == (ref / "slab.pc2").read_bytes()
+    a, b = load_particles(tmp_path / PARTICLES_NPZ), load_particles(ref / PARTICLES_NPZ)
+    np.testing.assert_array_equal(a["x"], b["x"])
+    ours, theirs = (json.loads((d / BAKE_JSON).read_text())["fracture"] for d in (tmp_path, ref))
+    assert ours == theirs
