@@ -88,3 +88,20 @@ def test_a_stage_the_scene_does_not_need_is_not_built(iterations):
     sim = Simulator(model, s)
     assert sim.work.v_pre.shape == (0, 3) and sim.work.shape.shape == (0, 6)
     assert sim.work.pairs.count.shape == (0,) and sim.work.planes.plane.shape == (0, 4)
+
+
+def test_fracture_runs_only_where_a_body_can_break():
+    """Issue 18: the fracture stage (last) only with a break_strain > 0 on some body; a rigid
+    breakable body asks for the velocities before the solve (its impact strain)."""
+    box = G.box(2, 2, 2, 0.1, (0.0, 0.0, 1.0))
+    soft = Material(stiffness=0.3, self_collision=False)
+    assert not any(n.startswith("fracture") for n in _names([box], [soft]))
+    brittle = Material(stiffness=0.3, self_collision=False, break_strain=0.1)
+    edges = box.edge_count  # every edge once
+    assert _names([box], [brittle]) == ["soft_shape_matching", "damping",
+                                        f"fracture({edges} soft edges, 0 rigid edges)"]
+    s = SolverSettings(substeps=2)
+    rigid = Simulator(Model.build([box], [Material(stiffness=1.0, break_strain=0.1)], s), s)
+    assert rigid.stage_names() == ["rigid_fit", "rigid_poses",
+                                   f"fracture(0 soft edges, {edges} rigid edges)"]
+    assert rigid.work.v_pre.shape == (8, 3)
