@@ -191,6 +191,16 @@ def draw_goals(layout: Any, context: Any) -> None:
     _prop_with_unit(layout.column(), o, "initial_angular_velocity", "rad/s", text="Spin")
 
 
+def draw_fracture(layout: Any, context: Any) -> None:
+    """Fracture (issue 18): the break strain, and the group that says where the body breaks."""
+    obj = context.object
+    o = obj.opd
+    layout.prop(o, "break_strain")
+    row = layout.row()
+    row.active = o.break_strain > 0.0
+    row.prop_search(o, "break_group", obj, "vertex_groups", text="Group")
+
+
 def draw_collision(layout: Any, context: Any) -> None:
     o = context.object.opd
     col = layout.column()
@@ -368,6 +378,8 @@ OBJECT_TOPICS = (
            "The oriented particles that fill the mesh: how many and how linked (0 = from the mesh size)"),
     _Topic("goals", "Goals and Pins", draw_goals, _poll_soft,
            "What holds the body to its animation, and the motion it starts with", closed=True),
+    _Topic("fracture", "Fracture", draw_fracture, _poll_soft,
+           "Where and how hard the body breaks into pieces (0 = never)", closed=True),
     _Topic("collision", "Collision", draw_collision, _poll_role,
            "Friction and bounce against the ground, colliders and other bodies", closed=True),
 )

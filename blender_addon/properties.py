@@ -120,6 +120,20 @@ class OPD_PG_object(bpy.types.PropertyGroup):
                     "object size; weight 1 with goal stiffness 1 follows the animation exactly",
         default=D.GOAL_STIFFNESS, min=0.0, max=1.0, subtype="FACTOR",
     )
+    # fracture (issue 18): the material's break strain, and where the body may break
+    break_strain: FloatProperty(  # type: ignore[valid-type]
+        name="Break Strain",
+        description="Stretch of a particle link (0.05 = 5 %) at which it breaks for good and the body "
+                    "splits into pieces; a rigid body breaks on impacts this hard. 0 never breaks",
+        default=D.BREAK_STRAIN, min=0.0, soft_max=1.0, precision=3,
+    )
+    break_group: StringProperty(  # type: ignore[valid-type]
+        name="Break Group",
+        description="Vertex group whose weights (0..1) say how breakable each region is: the break strain "
+                    "is Break Strain / weight, so 0.5 is twice as tough and 0 (or outside the group) never "
+                    "breaks. Empty: the whole body breaks at Break Strain",
+        default="",
+    )
     goal_damping: FloatProperty(  # type: ignore[valid-type]
         name="Goal Damping", description="Damps the swinging about the goals: 0 keeps it, 1 removes it",
         default=D.GOAL_DAMPING, min=0.0, max=1.0, subtype="FACTOR",

@@ -55,6 +55,7 @@ def material(obj: Any) -> Any:
         static_friction=float(o.friction),
         dynamic_friction=float(o.friction),
         self_collision=bool(o.self_collision),
+        break_strain=float(o.break_strain),
     )
 
 
@@ -144,6 +145,19 @@ def goal_weights(obj: Any) -> Any:
     return float(weights[0]) if np.all(weights == weights[0]) else weights
 
 
+def break_weights(obj: Any) -> Any:
+    """How breakable each vertex's region is, 0..1 (fracture): the break group's weights, 0 for
+    the vertices outside it (they never break); 1 for every vertex without a group."""
+    o = obj.opd
+    if not o.break_group:
+        return 1.0
+    try:
+        weights = convert.group_weights(obj, o.break_group, 0.0)
+    except KeyError:
+        raise _missing_group(obj, "break", o.break_group) from None
+    return float(weights[0]) if np.all(weights == weights[0]) else weights
+
+
 def body_spec(obj: Any, inputs: ParticleInputs | None = None, graph: Any = None,
               reading: evaluated.Reading | None = None) -> Any:
     """The core's ``BodySpec`` of ``obj``; ``graph`` (world space) skips its generation.
@@ -179,6 +193,7 @@ def body_spec(obj: Any, inputs: ParticleInputs | None = None, graph: Any = None,
         goal_stiffness=float(o.goal_stiffness),
         goal_damping=float(o.goal_damping),
         inherit_velocity=bool(o.inherit_velocity),
+        break_weights=break_weights(obj) if o.break_strain > 0.0 else 1.0,
         graph=graph,
     )
 

@@ -96,6 +96,9 @@ def _assert(checks, name):
     "armature_swung_paddle_pushes_resting_ball",
     "box_rides_a_keyframed_platform",
     "keyframed_velocity_is_inherited_headless",
+    # fracture (issue 18): tests/blender_scripts/bpy_fracture_checks.py
+    "fracture_properties_reach_the_core",
+    "rigid_body_breaks_on_impact_in_blender",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

@@ -908,4 +908,9 @@ import bpy_animation_checks  # noqa: E402  (beside this script)
 
 bpy_animation_checks.run(check, results, PKG, os.path.join(work, "animation"))
 
+# ------------------------------------------------------------------ fracture (issue 18)
+import bpy_fracture_checks  # noqa: E402  (beside this script)
+
+bpy_fracture_checks.run(check, results, PKG, os.path.join(work, "fracture"))
+
 finish()
