@@ -323,3 +323,41 @@ def test_a_bake_resumed_after_the_break_is_bit_identical(baked, tmp_path):
     np.testing.assert_array_equal(a["x"], b["x"])
     ours, theirs = (json.loads((d / BAKE_JSON).read_text())["fracture"] for d in (tmp_path, ref))
     assert ours == theirs
+
+
+def test_the_example_scene_breaks_both_bodies(tmp_path):
+    """examples/brittle_slab.toml: the slab cracks over the ridge into pieces on either side,
+    the rigid stone breaks when it lands (after its 70 cm fall: 0.38 s)."""
+    from opd_core.bake import bake
+    from opd_core.scene import Scene
+
+    scene = Scene.load(ROOT / "examples" / "brittle_slab.toml")
+    scene = scene.with_overrides(frames=16)
+    result = bake(scene, tmp_path)
+    report = json.loads(result.bake_json.read_text())
+    slab_, stone = report["fracture"]
+    assert slab_["name"] == "slab" and slab_["pieces"] >= 2 and min(slab_["piece_vertices"]) > 100
+    assert stone["name"] == "stone" and stone["pieces"] >= 2
+    assert stone["break_frames"][0] == pytest.approx(scene.frame_start + 0.38 * scene.solver.fps, abs=2)
+
+
+def test_toml_break_keys_are_read_and_bad_values_name_the_key(tmp_path):
+    from opd_core.scene import Scene
+
+    box = (ROOT / "examples" / "meshes" / "box.obj").as_posix()
+    np.save(tmp_path / "w.npy", np.linspace(0.0, 1.0, 8))
+
+    def load(extra: str):
+        (tmp_path / "s.toml").write_text(f'[[body]]\nmesh = "{box}"\n{extra}\n')
+        return Scene.load(tmp_path / "s.toml")
+
+    body = load('break_strain = 0.1\nbreak_weights = "w.npy"').bodies[0]
+    assert body.material.break_strain == 0.1
+    assert np.array_equal(body.break_weights, np.linspace(0.0, 1.0, 8))
+    assert load("break_weights = 0.5").bodies[0].break_weights == 0.5
+    for extra, key in (("break_strain = -1", "break_strain"), ("break_weights = 1.5", "break_weights"),
+                       ('break_weights = "missing.npy"', "break_weights"),
+                       ("break_strain = 'x'", "break_strain")):
+        with pytest.raises(InputError) as info:
+            load(extra)
+        assert key in str(info.value) and "s.toml" in str(info.value), str(info.value)

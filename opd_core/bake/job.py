@@ -276,6 +276,7 @@ def fracture_json(scene: Scene, sim, outputs: BakeOutputs) -> list[dict[str, Any
             "piece_particles": [int(p.size) for p in pieces(graph.body)],
             "piece_vertices": np.bincount(piece_of_vertex, minlength=graph.body_count).tolist(),
             "broken_edges": int(sum(p.shape[0] for p in sim.broken_edges.get(k, []))),
+            "break_frames": sorted({b["frame"] for b in sim.breaks if b["object"] == k}),
             "breaks": [{"frame": b["frame"], "substep": b["substep"], "edges": b["edges"]}
                        for b in sim.breaks if b["object"] == k],
         })
