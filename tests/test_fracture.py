@@ -166,6 +166,15 @@ def test_cut_graph_relabels_components_in_order_of_their_lowest_particle():
     assert cut.edge_count == chain.edge_count - 1
     again = cut_graph(cut, np.array([[0, 1], [4, 5]]))
     assert again.body.tolist() == [0, 1, 1, 2, 2, 3]
+    # the generator's numbering of bodies, on a slab cut across
+    from opd_core.generator.bodies import graph_components
+
+    g = slab()
+    e = g.edges()
+    across = e[(g.x[e[:, 0], 0] < 0.0) != (g.x[e[:, 1], 0] < 0.0)]
+    halves = cut_graph(g, across[:, ::-1])
+    assert np.array_equal(halves.body, graph_components(halves.nbr_ptr, halves.nbr_idx))
+    assert halves.body_count == 2 and halves.edge_count == g.edge_count - len(across)
 
 
 def test_skinning_of_a_split_body_binds_every_vertex_to_one_piece():

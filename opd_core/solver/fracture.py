@@ -94,7 +94,8 @@ def cut_graph(graph: ParticleGraph, pairs: np.ndarray) -> ParticleGraph:
     """``graph`` without the edges ``pairs`` (P, 2) (graph-local particle indices, either order);
     bodies relabelled as the connected components of what is left (numbered in order of their
     lowest particle, so the labels do not depend on the order the edges broke in)."""
-    from ..generator.bodies import graph_components
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
 
     n = graph.particle_count
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -104,7 +105,14 @@ def cut_graph(graph: ParticleGraph, pairs: np.ndarray) -> ParticleGraph:
     keep = ~np.isin(key, gone)
     idx = graph.nbr_idx[keep]
     ptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=n))]).astype(np.int64)
-    body = graph_components(ptr, idx)
+    # the generator's numbering (generator.bodies.graph_components) without importing the
+    # generator: components in order of their lowest particle
+    adj = csr_matrix((np.ones(idx.shape[0], np.int8), idx, ptr), shape=(n, n))
+    _, label = connected_components(adj, directed=False)
+    _, first = np.unique(label, return_index=True)
+    remap = np.empty(first.size, np.int64)
+    remap[np.argsort(first, kind="stable")] = np.arange(first.size)
+    body = remap[label]
     meta = dict(graph.meta)
     meta["broken_edges"] = int(meta.get("broken_edges", 0)) + int(pairs.shape[0])
     return ParticleGraph(graph.x, graph.q, graph.radii, graph.m, ptr, idx, body, meta, graph.normal)
