@@ -370,3 +370,34 @@ def test_toml_break_keys_are_read_and_bad_values_name_the_key(tmp_path):
         with pytest.raises(InputError) as info:
             load(extra)
         assert key in str(info.value) and "s.toml" in str(info.value), str(info.value)
+
+
+def test_a_frame_stopped_by_the_stability_guard_keeps_neither_its_state_nor_its_breaks():
+    """StabilityError leaves the state as it was: the breaks of that frame are undone too. A
+    particle made NaN right after a rebuild (in a substep before the frame's last) trips it."""
+    from opd_core.errors import StabilityError
+
+    model = Model.build([slab()], [Material(stiffness=0.5, break_strain=0.03)], SETTINGS,
+                        ground=Ground(), colliders=[ridge()])
+    sim = Simulator(model, SETTINGS)
+    rebuild = sim._fracture
+
+    def rebuild_then_fail(broken, state, frame, sub):
+        rebuild(broken, state, frame, sub)
+        if sub + 1 < SETTINGS.substeps:
+            sim.work.x[0] = np.nan
+
+    sim._fracture = rebuild_then_fail
+    state = State.rest(model)
+    for f in range(30):
+        before, breaks, start_model = state.copy(), len(sim.breaks), sim.model
+        try:
+            sim.step(state, f)
+        except StabilityError:
+            break
+    else:
+        pytest.fail("the guard never stopped a frame")
+    for name in ("x", "v", "q", "omega"):
+        assert np.array_equal(getattr(state, name), getattr(before, name))
+    assert len(sim.breaks) == breaks and sim.model is start_model
+    assert sim.fracture_record()["breaks"] == sim.breaks

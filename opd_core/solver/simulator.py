@@ -145,17 +145,25 @@ class Simulator:
     # ------------------------------------------------------------------ internals
     def _step(self, state: State, frame: int) -> StepStats:
         s = self.settings
+        start = (self.model, {k: list(v) for k, v in self.broken_edges.items()}, len(self.breaks))
         self.work.load(state)
-        for sub in range(s.substeps):
-            self._substep(state.time + sub * self.h)
-            work = self.work
-            bad = self.launch(I.first_unstable, work.x, work.v, work.q, s.max_speed)
-            if bad >= 0:
-                self._raise_unstable(bad, frame, sub)
-            if self._fracture_stage is not None:
-                broken = self._fracture_stage.take_broken()
-                if broken.shape[0]:
-                    self._fracture(broken, state, frame, sub)
+        try:
+            for sub in range(s.substeps):
+                self._substep(state.time + sub * self.h)
+                work = self.work
+                bad = self.launch(I.first_unstable, work.x, work.v, work.q, s.max_speed)
+                if bad >= 0:
+                    self._raise_unstable(bad, frame, sub)
+                if self._fracture_stage is not None:
+                    broken = self._fracture_stage.take_broken()
+                    if broken.shape[0]:
+                        self._fracture(broken, state, frame, sub)
+        except StabilityError:
+            if self.model is not start[0]:  # the frame is not taken, nor are its breaks
+                self._build(start[0])
+                self.broken_edges = start[1]
+                del self.breaks[start[2]:]
+            raise
         self.work.store(state)
         state.time += s.substeps * self.h
         return self._stats(frame)
@@ -175,10 +183,12 @@ class Simulator:
 
     def _fracture(self, broken_s: np.ndarray, state: State, frame: int, sub: int) -> None:
         """Rebuild the model without the edges ``broken_s`` (P, 2) (solver order) at the end of
-        substep ``sub``, carrying the workspace's state over (through ``state``, input order)."""
+        substep ``sub``, carrying the workspace's state over (through a copy of ``state``, in
+        input order, which stays as it was until the frame ends)."""
         model = self.model
         dropped = self.work.dropped_contacts
-        self.work.store(state)
+        carry = state.copy()
+        self.work.store(carry)
         ends = model.perm[broken_s]  # input order
         obj = model.object_of_particle[ends[:, 0]]
         graphs = list(model.graphs)
@@ -192,7 +202,7 @@ class Simulator:
             self.breaks.append({"frame": int(frame), "substep": int(sub + 1), "object": int(k),
                                 "edges": int(local.shape[0])})
         self._build(model.without_edges(graphs))
-        self.work.load(state)
+        self.work.load(carry)
         self.work.dropped_contacts = dropped
 
     def fracture_record(self) -> dict:
