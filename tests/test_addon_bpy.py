@@ -107,6 +107,9 @@ def _assert(checks, name):
     # force fields (issue 18): tests/blender_scripts/bpy_forces_checks.py
     "force_fields_reach_the_core",
     "wind_blows_a_ball_at_its_terminal_speed",
+    # fracture (issue 18): tests/blender_scripts/bpy_fracture_checks.py
+    "fracture_properties_reach_the_core",
+    "rigid_body_breaks_on_impact_in_blender",
 ])
 def test_bpy_addon(checks, name):
     _assert(checks, name)

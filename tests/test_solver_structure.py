@@ -109,3 +109,20 @@ def test_force_fields_are_a_stage_only_in_a_scene_with_forces():
     point = ForceField(kind="point", location=(0.0, 0.0, 0.0), strength=-1.0)
     assert _names([box], [rigid], forces=[wind, point]) == [
         "forces(1 wind, 1 point)", "rigid_fit", "rigid_poses"]
+
+
+def test_fracture_runs_only_where_a_body_can_break():
+    """Issue 18: the fracture stage (last) only with a break_strain > 0 on some body; a rigid
+    breakable body asks for the velocities before the solve (its impact strain)."""
+    box = G.box(2, 2, 2, 0.1, (0.0, 0.0, 1.0))
+    soft = Material(stiffness=0.3, self_collision=False)
+    assert not any(n.startswith("fracture") for n in _names([box], [soft]))
+    brittle = Material(stiffness=0.3, self_collision=False, break_strain=0.1)
+    edges = box.edge_count  # every edge once
+    assert _names([box], [brittle]) == ["soft_shape_matching", "damping",
+                                        f"fracture({edges} soft edges, 0 rigid edges)"]
+    s = SolverSettings(substeps=2)
+    rigid = Simulator(Model.build([box], [Material(stiffness=1.0, break_strain=0.1)], s), s)
+    assert rigid.stage_names() == ["rigid_fit", "rigid_poses",
+                                   f"fracture(0 soft edges, {edges} rigid edges)"]
+    assert rigid.work.v_pre.shape == (8, 3)

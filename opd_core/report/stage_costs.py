@@ -47,7 +47,9 @@ def measure_stage_costs(scene: Any, setting: SolverSetting, frames: int = COST_F
         pass
     wall = time.perf_counter() - t0
     per = max(done, 1)
-    order = ["prediction", *sim.stage_names(), "velocity_update"]
+    # (a fractured body's rebuilt model can relabel its stages: every label that ran is kept)
+    order = ["prediction", *(k for k in seconds if k not in ("prediction", "velocity_update")),
+             "velocity_update"]
     return {
         "setting": setting.label,
         "frames": done,

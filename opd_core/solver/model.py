@@ -82,6 +82,22 @@ def _as_goals(goals: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[in
     return out
 
 
+def _as_break_weights(weights: Mapping[int, Any] | None, counts: Sequence[int]) -> dict[int, np.ndarray]:
+    out: dict[int, np.ndarray] = {}
+    for k, value in (weights or {}).items():
+        if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < len(counts):
+            raise InputError(f"break_weights: object index {k!r} is not one of 0..{len(counts) - 1}")
+        w = np.array(value, dtype=np.float64).reshape(-1)
+        if w.size == 1:
+            w = np.full(counts[int(k)], float(w[0]))
+        if w.shape != (counts[int(k)],) or not np.all((w >= 0.0) & (w <= 1.0)):
+            raise InputError(
+                f"break_weights of object {k}: give {counts[int(k)]} numbers in 0..1 (one per "
+                f"particle; 0 = unbreakable, 1 = the material's break_strain)")
+        out[int(k)] = w
+    return out
+
+
 def _morton(x: np.ndarray) -> np.ndarray:
     """63-bit Morton codes of points (21 bits per axis over their bounding box)."""
     lo = x.min(axis=0)
@@ -132,6 +148,7 @@ class Model:
         colliders: Sequence[Any] | None = None,
         goals: Mapping[int, Goal] | None = None,
         forces: Sequence[Any] | None = None,
+        break_weights: Mapping[int, Any] | None = None,
     ) -> "Model":
         """Build the model of ``graphs`` (world space), one material per graph (or one for all).
 
@@ -140,6 +157,9 @@ class Model:
         ``faces``, ``static_friction``, ``dynamic_friction`` and optionally ``matrix_world``).
         ``goals``: {object index: :class:`Goal`} (particles pulled towards an animation).
         ``forces``: :class:`~.force_fields.ForceField` objects (wind, point forces).
+        ``break_weights``: {object index: (n,) numbers in 0..1 or one number}: how breakable
+        each particle is; its break strain is the material's ``break_strain`` / weight (1: the
+        material's, 0.5: twice as tough, 0: unbreakable; :mod:`.fracture`).
         """
         if isinstance(graphs, ParticleGraph):
             graphs = [graphs]
@@ -179,6 +199,9 @@ class Model:
 
         self.forces = as_force_fields(forces)
         self.uses_forces = bool(self.forces)
+        self.break_weights = _as_break_weights(break_weights, counts)
+        # what :meth:`without_edges` rebuilds the model from (fracture)
+        self.colliders_in = colliders
 
         # ---- input-order concatenation, global body ids
         body_in = []
@@ -332,6 +355,14 @@ class Model:
         self.goal_damping_s = np.where(goal_w > 0.0, goal_damping, 0.0)
         self.uses_goals = bool(np.any(self.goal_stiffness_s > 0.0)
                                or np.any(self.goal_damping_s > 0.0))
+        # ---- fracture: each particle's break strain (the material's / its weight; 0 = never)
+        breakable = np.ones(n)
+        for k, values in self.break_weights.items():
+            breakable[inv[np.arange(counts[k]) + self.object_offsets[k]]] = values
+        material_strain = mat_of("break_strain")
+        self.break_strain_s = np.where(breakable > 0.0,
+                                       material_strain / np.where(breakable > 0.0, breakable, 1.0), 0.0)
+        self.uses_fracture = bool(np.any(self.break_strain_s > 0.0))
         mus = float(self.mu_s_s.max() + self.mu_k_s.max())
         self.max_radius = float(radii.max())
         self.bound_s = radii.max(axis=1)
@@ -392,7 +423,17 @@ class Model:
             "pins": self.uses_pins,
             "goals": self.uses_goals,
             "forces": self.uses_forces,
+            "fracture": self.uses_fracture,
         }
+
+    def without_edges(self, graphs: Sequence[ParticleGraph]) -> "Model":
+        """The model of the same scene with each object's graph replaced by ``graphs`` (the same
+        particles, fewer edges: :func:`.fracture.cut_graph`); pins, goals, colliders, ground,
+        force fields and break weights carry over, so a fractured body's pieces get their own
+        bodies."""
+        return Model.build(graphs, self.materials, self.settings, ground=self.ground,
+                           pins=self.pins, colliders=self.colliders_in, goals=self.goals,
+                           forces=self.forces, break_weights=self.break_weights)
 
     def to_solver_order(self, a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.asarray(a)[self.perm])

@@ -924,4 +924,9 @@ import bpy_forces_checks  # noqa: E402  (beside this script)
 
 bpy_forces_checks.run(check, results, PKG, os.path.join(work, "forces"))
 
+# ------------------------------------------------------------------ fracture (issue 18)
+import bpy_fracture_checks  # noqa: E402  (beside this script)
+
+bpy_fracture_checks.run(check, results, PKG, os.path.join(work, "fracture"))
+
 finish()

@@ -3,6 +3,7 @@
 from .base import Stage
 from .damping import Damping
 from .forces import ForceFields
+from .fracture import Fracture
 from .goals import Goals
 from .pairs import PairContacts
 from .pins import Pins
@@ -13,4 +14,5 @@ from .rigid import RigidBodyContacts, RigidFit, RigidPoses
 from .soft import SoftShapeMatching
 
 __all__ = ["Stage", "Prediction", "ForceFields", "Pins", "SoftShapeMatching", "Goals", "PlaneContacts",
-           "PairContacts", "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping", "Plasticity"]
+           "PairContacts", "RigidFit", "RigidBodyContacts", "RigidPoses", "Damping", "Plasticity",
+           "Fracture"]
