@@ -365,6 +365,14 @@ def draw_report(layout: Any, context: Any) -> None:
     if rec:
         layout.operator("opd.apply_recommendation", text=f"Apply {rec['substeps']} × {rec['iterations']}",
                         icon="CHECKMARK")
+    costs = doc.get("stage_costs")
+    if costs and costs.get("seconds_per_frame"):  # what each stage the scene runs costs
+        col = layout.column(align=True)
+        col.label(text=f"Cost per frame at {costs['setting']}")
+        grid = col.grid_flow(row_major=True, columns=2, even_columns=False, align=True)
+        for name, seconds in costs["seconds_per_frame"].items():
+            grid.label(text=name.split("(")[0].replace("_", " "))
+            grid.label(text=f"{1e3 * seconds:.3g} ms")
     img = bpy.data.images.get("OPD Quality Report")
     if img is not None:
         img.preview_ensure()

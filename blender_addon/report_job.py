@@ -117,6 +117,8 @@ class ReportJob:
         report = env.core_module("report")
         result = self.result
         print(report.format_table(result), flush=True)
+        if result.stage_costs:
+            print(env.core_module("report.stage_costs").cost_line(result.stage_costs), flush=True)
         scene: Any = bpy.data.scenes.get(self.scene_name)
         if scene is None:
             raise env.core_module("errors").OPDError(
@@ -130,6 +132,8 @@ class ReportJob:
             "converged": result.converged,
             "reference_error_pct": result.reference["own_error_rms_worst_pct"],
             "folder": str(result.paths["json"].parent),
+            # what each solver stage costs per frame at the recommended setting
+            "stage_costs": result.stage_costs,
         })
         _load_report_image(str(result.paths["png"]))
         text = conclusion_text(result.conclusion)

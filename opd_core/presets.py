@@ -25,7 +25,7 @@ flesh   0.2        0.4      0.05    0.8       1060     elastic, wobble damped at
 wood    0.97       0.1      0.4     0.5       600      breaks beyond 25 % strain (bent hard)
 metal   0.995      0.1      0.3     0.4       7850     dents: flows beyond 5 %, up to 20 %
 clay    0.8        0.5      0.0     0.9       1800     flows beyond 4 %, up to 50 %
-glass   0.99       0.05     0.3     0.4       2500     brittle: breaks beyond 5 % strain
+glass   1 (rigid)  0.05     0.3     0.4       2500     brittle: breaks on impact (strain 0.05)
 ======  =========  =======  ======  ========  =======  ===========================================
 
 The strains are edge strains (a graph edge's change of length over its rest length, the
@@ -37,8 +37,11 @@ stiffer than its feel (0.8): a plastic body flows wherever its elastic strain pa
 and at 0.4 its contact layer strained 14 % at rest, so it kept sagging under its own weight (95 %
 of its edges 10 % off their rest length after 1.25 s, measured with the plasticity stage).
 
-Metal, wood and glass are stiff but not rigid (stiffness 1 is a rigid body, which can neither
-flow nor break).
+Metal and wood are stiff but not rigid (a rigid body cannot flow). Glass is rigid: a rigid
+body's edges cannot stretch, so its break strain is the impact's (the velocity change of a
+contact × the body's reference step / its size, :mod:`.solver.fracture`), and a drop from its
+own height splits it (two pieces of 60 particles in ``examples/presets.toml``); as a soft body of
+stiffness 0.99 its edges stretched less than 5 % on that landing and it stayed whole.
 
 Like :mod:`.defaults` this module imports nothing but :mod:`.defaults` and :mod:`.errors`
 (no numpy): the add-on defines ``obj.opd.preset`` when it is enabled, before numpy is unpacked.
@@ -92,8 +95,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         stiffness=0.8, damping=0.5, bounce=0.0, friction=0.9, density=1800.0,
         plastic_yield=0.04, plastic_creep=0.8, plastic_max=0.5),
     "glass": _preset(
-        "Glass", "Brittle: near-rigid, shatters beyond 5 % strain (a drop from its own height)",
-        stiffness=0.99, damping=0.05, bounce=0.3, friction=0.4, density=2500.0, break_strain=0.05),
+        "Glass", "Brittle: rigid, breaks on impact (a drop from its own height splits it)",
+        stiffness=1.0, damping=0.05, bounce=0.3, friction=0.4, density=2500.0, break_strain=0.05),
 }
 
 #: The preset names, lowercase, in the add-on's menu order.

@@ -47,7 +47,8 @@ def test_every_preset_is_a_valid_material_and_density(name):
                 "break_strain"):
         assert getattr(m, key) == values[key], key
     assert GeneratorSettings(density=values["density"]).density == values["density"]
-    assert not m.rigid, "a rigid body can neither flow nor break: presets stay below stiffness 1"
+    # a rigid body cannot flow: only glass (brittle, it breaks on impact) is rigid
+    assert m.rigid == (name == "glass") and not (m.rigid and m.plastic_yield > 0.0)
 
 
 def test_the_presets_are_what_their_names_say():
@@ -226,17 +227,31 @@ def resting(ball, unchecked_launches):
     return {name: simulate(ball, name, SCALE, BASE_FPS, 30, lift=1e-3, spin=False) for name in NAMES}
 
 
-def test_breakable_presets_rest_whole_and_glass_breaks_on_landing(drops, resting):
-    """Resting on the ground no edge of glass or wood stretches to its break strain; landing
-    from its own height glass's do (brittle), wood's do not (it breaks only when bent hard)."""
+def _breaks(ball: ParticleGraph, name: str, lift: float, frames: int = 30) -> tuple[int, int]:
+    """(breaks, bodies at the end) of the 5 m ball of preset ``name`` released ``lift`` × its
+    size above the ground, with the solver's fracture stage."""
+    density = presets.preset_values(name)["density"]
+    radii = ball.radii * SCALE
+    g = ParticleGraph(ball.x * SCALE + [0.0, 0.0, lift * SMALL * SCALE], ball.q, radii,
+                      density * 4.0 / 3.0 * np.pi * radii.prod(axis=1), ball.nbr_ptr, ball.nbr_idx,
+                      ball.body, {}, ball.normal)
+    settings = SolverSettings(fps=BASE_FPS, substeps=12)
+    sim = Simulator(Model.build([g], Material(**presets.material_fields(name)), settings,
+                                ground=Ground()), settings)
+    state = State.rest(sim.model)
+    for f in range(frames):
+        sim.step(state, f)
+    return len(sim.breaks), sim.model.body_count
+
+
+def test_glass_breaks_on_landing_wood_does_not_and_both_rest_whole(ball, unchecked_launches):
+    """Dropped from its own height, glass (brittle) splits into pieces; wood (it breaks only
+    when bent hard) lands whole; set on the ground, neither breaks."""
+    breaks, bodies = _breaks(ball, "glass", lift=1.0)
+    assert breaks >= 1 and bodies >= 2, (breaks, bodies)
+    assert _breaks(ball, "wood", lift=1.0) == (0, 1)
     for name in ("glass", "wood"):
-        b = presets.preset_values(name)["break_strain"]
-        g, x = resting[name]
-        rest = float(np.abs(edge_strains(g, x)).max())
-        assert rest < b, (name, rest, b)
-    landing = {n: float(np.abs(edge_strains(*drops[n][1])).max()) for n in ("glass", "wood")}
-    assert landing["glass"] > presets.preset_values("glass")["break_strain"], landing
-    assert landing["wood"] < presets.preset_values("wood")["break_strain"], landing
+        assert _breaks(ball, name, lift=1e-3, frames=24) == (0, 1), name
 
 
 def test_plastic_presets_flow_on_impact_not_under_their_own_weight(drops, resting):
@@ -258,7 +273,8 @@ def test_softer_presets_sag_more(resting):
     for name, (g, x) in resting.items():
         c = x.mean(axis=1)[:, 2]
         sag[name] = float((c[0] - c[-12:].mean()) / (SMALL * SCALE))
-    order = sorted(NAMES, key=lambda n: presets.preset_values(n)["stiffness"])
+    # (glass is rigid: what it sinks is the contacts' give alone, which the others have too)
+    order = sorted((n for n in NAMES if n != "glass"), key=lambda n: presets.preset_values(n)["stiffness"])
     assert [sag[n] for n in order] == sorted((sag[n] for n in order), reverse=True), sag
     assert sag["jelly"] > 3 * sag["glass"], sag
 
@@ -277,8 +293,9 @@ def test_presets_example_has_the_seven_side_by_side():
 
 def test_gallery_picture_of_the_presets(tmp_path, unchecked_launches):
     """``python -m tools.gallery --only presets`` (docs/gallery/presets.png): the seven balls of
-    examples/presets.toml land together and none blows up; jelly deforms most on landing, wood
-    and glass (stiff, elastic until they break) least; metal is as stiff but dents for good."""
+    examples/presets.toml land together and none blows up; of those that stay whole, jelly
+    deforms most on landing and wood least (metal is as stiff but dents for good); glass breaks,
+    so its mesh's shape error is its pieces' parting."""
     from tools import gallery
 
     result = gallery.render("presets", tmp_path)
@@ -289,6 +306,6 @@ def test_gallery_picture_of_the_presets(tmp_path, unchecked_launches):
     assert all(v["finite"] for v in m.values())
     assert len({v["landing_frame"] for v in m.values()}) == 1, {n: v["landing_frame"] for n, v in m.items()}
     worst = {n: v["max_shape_error"] for n, v in m.items()}
-    assert max(worst, key=worst.get) == "jelly", worst
-    assert max(worst[n] for n in ("wood", "glass")) < min(
-        worst[n] for n in ("rubber", "jelly", "flesh", "clay", "metal")), worst
+    whole = {n: e for n, e in worst.items() if n != "glass"}
+    assert max(whole, key=whole.get) == "jelly", worst
+    assert worst["wood"] < min(worst[n] for n in ("rubber", "jelly", "flesh", "clay", "metal")), worst
