@@ -401,3 +401,31 @@ def test_a_frame_stopped_by_the_stability_guard_keeps_neither_its_state_nor_its_
         assert np.array_equal(getattr(state, name), getattr(before, name))
     assert len(sim.breaks) == breaks and sim.model is start_model
     assert sim.fracture_record()["breaks"] == sim.breaks
+
+
+def test_a_plastic_slab_that_breaks_keeps_its_flowed_rest_shape_across_the_rebuild():
+    """Plasticity and fracture together: a rebuild at a break carries the flowed rest shape (the
+    plasticity stage's own state) into the new model, so the pieces keep the bend the slab took
+    before it broke; and a plastic slab that breaks on the ridge reruns to the same bits."""
+    material = Material(stiffness=0.5, break_strain=0.06, plastic_yield=0.01, plastic_creep=0.9,
+                        plastic_max=0.5)
+    runs = [run([slab()], [material], 30, ground=Ground(), colliders=[ridge()]) for _ in range(2)]
+    sim, state = runs[0][0], runs[0][1]
+    assert sim.model.body_count >= 2 and sim.breaks, sim.breaks
+    names = sim.stage_names()
+    assert any(n.startswith("plasticity") for n in names) and any(n.startswith("fracture") for n in names)
+    assert float(np.abs(state.x_rest - slab().x).max()) > 0.005  # it flowed (m; 5 cm particles)
+    assert np.array_equal(runs[1][1].x, state.x) and np.array_equal(runs[1][1].x_rest, state.x_rest)
+
+    # a slab too tough to break on its own, bent over the ridge, then one edge cut by hand
+    tough = Material(stiffness=0.5, break_strain=5.0, plastic_yield=0.01, plastic_creep=0.9,
+                     plastic_max=0.5)
+    sim, state, _, _ = run([slab()], [tough], 12, ground=Ground(), colliders=[ridge()])
+    assert not sim.breaks
+    plastic = next(st for st in sim.stages if st.name == "plasticity")
+    before = sim.model.to_input_order(plastic.x_rest)
+    assert float(np.abs(before - slab().x).max()) > 0.005
+    edge = sim.model.inv_perm[sim.model.graphs[0].edges()[:1]]  # (1, 2), solver order
+    sim._fracture(edge, state, 12, 0)
+    plastic = next(st for st in sim.stages if st.name == "plasticity")
+    assert np.array_equal(sim.model.to_input_order(plastic.x_rest), before)
