@@ -429,3 +429,15 @@ def test_a_plastic_slab_that_breaks_keeps_its_flowed_rest_shape_across_the_rebui
     sim._fracture(edge, state, 12, 0)
     plastic = next(st for st in sim.stages if st.name == "plasticity")
     assert np.array_equal(sim.model.to_input_order(plastic.x_rest), before)
+
+
+def test_a_rebuilt_model_keeps_the_scenes_force_fields_ground_and_colliders():
+    from opd_core.solver import ForceField
+
+    wind = ForceField(kind="wind", direction=(1.0, 0.0, 0.0), strength=2.0)
+    model = Model.build([slab()], [Material(stiffness=0.5, break_strain=0.06)], SETTINGS,
+                        ground=Ground(), colliders=[ridge()], forces=[wind])
+    rebuilt = model.without_edges(list(model.graphs))
+    assert rebuilt.forces == model.forces and rebuilt.uses_forces
+    assert rebuilt.ground == model.ground and len(rebuilt.colliders_in) == len(model.colliders_in) == 1
+    assert Simulator(rebuilt, SETTINGS).stage_names() == Simulator(model, SETTINGS).stage_names()
