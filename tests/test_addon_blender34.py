@@ -150,3 +150,35 @@ def test_animated_scene_in_blender_34(b34_animation, name):
     got = b34_animation["checks"].get(name)
     assert got is not None, f"check {name!r} did not run; ran: {sorted(b34_animation['checks'])}"
     assert got["ok"], f"{name} failed:\n{got['detail']}"
+
+
+MATERIAL_CHECKS = [
+    "preset_fills_the_fields",
+    "editing_a_preset_field_keeps_the_edit",
+    "bake_uses_the_preset",
+    "plasticity_properties_reach_the_core",
+    "clay_ball_bake_stays_flattened",
+    "force_fields_reach_the_core",
+    "wind_blows_a_ball_at_its_terminal_speed",
+    "fracture_properties_reach_the_core",
+    "rigid_body_breaks_on_impact_in_blender",
+]
+
+
+@pytest.fixture(scope="module")
+def b34_materials(b34):
+    """Issue 18's checks (presets, plasticity, force fields, fracture: the four
+    tests/blender_scripts/bpy_*_checks.py) in Blender 3.4's legacy add-on."""
+    work = b34["work"] / "materials"
+    proc = _blender(["--python", str(harness.SCRIPTS / "b34_materials.py"), "--", str(work),
+                     *MATERIAL_CHECKS], b34["home"], timeout=1200)
+    result = harness.result_of(proc, "the material checks in Blender 3.4")
+    assert result["version"][:2] == [3, 4], result["version"]
+    return result
+
+
+@pytest.mark.parametrize("name", MATERIAL_CHECKS)
+def test_materials_in_blender_34(b34_materials, name):
+    got = b34_materials["checks"].get(name)
+    assert got is not None, f"check {name!r} did not run; ran: {sorted(b34_materials['checks'])}"
+    assert got["ok"], f"{name} failed:\n{got['detail']}"
