@@ -441,3 +441,18 @@ def test_a_rebuilt_model_keeps_the_scenes_force_fields_ground_and_colliders():
     assert rebuilt.forces == model.forces and rebuilt.uses_forces
     assert rebuilt.ground == model.ground and len(rebuilt.colliders_in) == len(model.colliders_in) == 1
     assert Simulator(rebuilt, SETTINGS).stage_names() == Simulator(model, SETTINGS).stage_names()
+
+
+def test_the_reports_stage_costs_keep_one_line_per_stage_while_a_body_breaks():
+    """The quality report's cost lines (opd_core.report.stage_costs): a rebuild after each break
+    relabels the fracture stage (its edge counts), and the costs still have one entry per stage."""
+    from opd_core.report.grid import SolverSetting
+    from opd_core.report.stage_costs import cost_line, measure_stage_costs
+
+    costs = measure_stage_costs(slab_scene(16), SolverSetting(8, 1))
+    names = list(costs["seconds_per_frame"])
+    assert sum(n.startswith("fracture") for n in names) == 1, names
+    assert len(names) == len(set(n.split("(")[0] for n in names)), names
+    assert costs["frames"] == 15 and "fracture" in cost_line(costs)
+    label = next(n for n in names if n.startswith("fracture"))
+    assert label != f"fracture({slab().edge_count} soft edges, 0 rigid edges)", label  # it broke

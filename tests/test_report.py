@@ -194,7 +194,7 @@ def test_timed_stages_give_the_same_bits_as_untimed():
             sim.step(state, frame)
         runs.append(state.x.copy())
     assert np.array_equal(runs[0], runs[1])
-    assert set(seconds) == {"prediction", "velocity_update", *sim.stage_names()}
+    assert set(seconds) == {"prediction", "velocity_update", *(st.name for st in sim.stages)}
     assert all(v > 0.0 for v in seconds.values())
 
 

@@ -47,13 +47,14 @@ def measure_stage_costs(scene: Any, setting: SolverSetting, frames: int = COST_F
         pass
     wall = time.perf_counter() - t0
     per = max(done, 1)
-    # (a fractured body's rebuilt model can relabel its stages: every label that ran is kept)
+    # by the stages' labels at the end (a rebuilt model after a break keeps its stages' names)
+    labels = {stage.name: stage.label() for stage in sim.stages}
     order = ["prediction", *(k for k in seconds if k not in ("prediction", "velocity_update")),
              "velocity_update"]
     return {
         "setting": setting.label,
         "frames": done,
-        "seconds_per_frame": {name: seconds.get(name, 0.0) / per for name in order},
+        "seconds_per_frame": {labels.get(name, name): seconds[name] / per for name in order},
         "total_seconds_per_frame": wall / per,
     }
 

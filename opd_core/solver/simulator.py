@@ -122,11 +122,11 @@ class Simulator:
 
     def time_stages(self) -> dict[str, float]:
         """Time every stage from now on (for the quality report's cost lines): returns the dict
-        that accumulates the wall seconds of each stage, by :meth:`stage_names` label, with
-        ``prediction`` and ``velocity_update`` (v = (p − x)/h) besides. Timing adds two clock
-        reads per hook; an untimed simulator runs exactly as before."""
+        that accumulates the wall seconds of each stage, by its ``name`` (a label can change as
+        a body breaks), with ``prediction`` and ``velocity_update`` (v = (p − x)/h) besides.
+        Timing adds two clock reads per hook; an untimed simulator runs exactly as before."""
         self.stage_seconds = {"prediction": 0.0, "velocity_update": 0.0,
-                              **{stage.label(): 0.0 for stage in self.stages}}
+                              **{stage.name: 0.0 for stage in self.stages}}
         return self.stage_seconds
 
     def compile(self) -> float:
@@ -206,7 +206,7 @@ class Simulator:
         """:meth:`_substep` with each stage's hooks timed into ``seconds``."""
         clock = time.perf_counter
         work = self.work
-        labels = [stage.label() for stage in self.stages]
+        labels = [stage.name for stage in self.stages]
         t0 = clock()
         work.begin_substep(t)
         self.prediction.predict(work)
