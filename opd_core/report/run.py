@@ -306,9 +306,9 @@ def run_report(
     for r in rows:
         r["recommended"] = recommendation is not None and r["label"] == recommendation["label"]
     conclusion = _conclusion(rows, recommendation, ref, settings, stopped)
-    say(conclusion["text"])
     costs = measure_stage_costs(prepared.scene, _cost_setting(rows, recommendation, conclusion, ref))
     say(cost_line(costs))
+    say(conclusion["text"])  # (the report's last line)
     grid_one_iter = [r for r in rows if r["iterations"] == 1 and r["phase"] == "grid"]
     order = observed_order(np.array([r["substeps"] for r in grid_one_iter]),
                            np.array([r["rms_worst_pct"] for r in grid_one_iter]))
