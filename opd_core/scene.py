@@ -70,7 +70,7 @@ import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -244,19 +244,9 @@ class BodySpec:
         self._check_break_weights(label, v.shape[0])
 
     def _check_break_weights(self, label: str, vertex_count: int) -> None:
-        try:
-            w = np.array(self.break_weights, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"{label}: break_weights must be a number or an array of numbers") from None
-        if w.ndim != 0 and w.shape != (vertex_count,):
-            raise InputError(
-                f"{label}: break_weights must be one number or one per vertex ({vertex_count}), "
-                f"got shape {w.shape}")
-        if not np.all(np.isfinite(w)) or np.any(w < 0.0) or np.any(w > 1.0):
-            bad = float(w.reshape(-1)[np.argmax(~np.isfinite(w.reshape(-1)) | (w.reshape(-1) < 0.0)
-                                                | (w.reshape(-1) > 1.0))])
-            raise InputError(f"{label}: break_weights = {bad!r} must lie in 0..1 (0 never breaks, "
-                             f"1 breaks at break_strain)")
+        w = _vertex_weights(label, "break_weights", self.break_weights, vertex_count,
+                            lambda bad: f"{label}: break_weights = {bad!r} must lie in 0..1 (0 never "
+                                        f"breaks, 1 breaks at break_strain)")
         object.__setattr__(self, "break_weights", float(w) if w.ndim == 0 else w)
 
     def _check_animation(self, label: str, vertex_count: int) -> None:
@@ -271,16 +261,8 @@ class BodySpec:
                 raise InputError(
                     f"{label}: the animation moves {a.vertex_count} vertices but the mesh has "
                     f"{vertex_count}; export the animation from the same mesh")
-        try:
-            w = np.array(self.goal_weights, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"{label}: goal_weights must be a number or an array of numbers") from None
-        if w.ndim != 0 and w.shape != (vertex_count,):
-            raise InputError(
-                f"{label}: goal_weights must be one number or one per vertex ({vertex_count}), "
-                f"got shape {w.shape}")
-        if not np.all(np.isfinite(w)) or np.any(w < 0.0) or np.any(w > 1.0):
-            raise InputError(f"{label}: goal_weights must lie in 0..1")
+        w = _vertex_weights(label, "goal_weights", self.goal_weights, vertex_count,
+                            lambda bad: f"{label}: goal_weights must lie in 0..1")
         object.__setattr__(self, "goal_weights", float(w) if w.ndim == 0 else w)
         if np.any(w > 0.0) and a is None:
             raise InputError(
@@ -306,6 +288,24 @@ class BodySpec:
     def world_vertices(self) -> np.ndarray:
         """(V, 3) vertices in world space."""
         return transform_points(self.matrix_world, self.vertices)
+
+
+def _vertex_weights(label: str, key: str, value: Any, vertex_count: int,
+                    out_of_range: Callable[[float], str]) -> np.ndarray:
+    """A body's ``key`` (goal or break weights): one number or one per vertex (V,), each in
+    0..1; ``out_of_range(the first bad value)`` is the message when one is not."""
+    try:
+        w = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{label}: {key} must be a number or an array of numbers") from None
+    if w.ndim != 0 and w.shape != (vertex_count,):
+        raise InputError(
+            f"{label}: {key} must be one number or one per vertex ({vertex_count}), got shape {w.shape}")
+    flat = w.reshape(-1)
+    bad = ~np.isfinite(flat) | (flat < 0.0) | (flat > 1.0)
+    if bad.any():
+        raise InputError(out_of_range(float(flat[np.argmax(bad)])))
+    return w
 
 
 @dataclass(frozen=True, eq=False)
