@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
@@ -114,6 +115,8 @@ class Simulator:
         self.stages = tuple(kind(model, s, self.work) for kind in kinds)
         self._soft = next((st for st in self.stages if isinstance(st, SoftShapeMatching)), None)
         self._fracture_stage = next((st for st in self.stages if isinstance(st, Fracture)), None)
+        if self.stage_seconds is not None:
+            self._time_hooks()
 
     # ------------------------------------------------------------------ public
     def stage_names(self) -> list[str]:
@@ -127,7 +130,32 @@ class Simulator:
         Timing adds two clock reads per hook; an untimed simulator runs exactly as before."""
         self.stage_seconds = {"prediction": 0.0, "velocity_update": 0.0,
                               **{stage.name: 0.0 for stage in self.stages}}
+        self._time_hooks()
         return self.stage_seconds
+
+    def _time_hooks(self) -> None:
+        """Wrap the substep's hooks of this simulator's objects so each adds its wall time to
+        :attr:`stage_seconds` (the prediction with the substep's start shapes; a model rebuilt
+        after a break gets new objects, which :meth:`_build` wraps again)."""
+        seconds = self.stage_seconds
+        clock = time.perf_counter
+
+        def timed(obj: Any, hook: str, key: str) -> None:
+            run = getattr(obj, hook)
+
+            def timed_hook(*args: Any) -> None:
+                t0 = clock()
+                run(*args)
+                seconds[key] = seconds.get(key, 0.0) + clock() - t0
+
+            setattr(obj, hook, timed_hook)
+
+        timed(self.work, "begin_substep", "prediction")
+        timed(self.prediction, "predict", "prediction")
+        timed(self.work, "update_velocities", "velocity_update")
+        for stage in self.stages:
+            for hook in ("prepare", "project", "velocities"):
+                timed(stage, hook, stage.name)
 
     def compile(self) -> float:
         """JIT (or load from the cache) the kernels of the stages this model uses; seconds."""
@@ -188,8 +216,6 @@ class Simulator:
         return self._stats(frame)
 
     def _substep(self, t: float) -> None:
-        if self.stage_seconds is not None:
-            return self._timed_substep(t, self.stage_seconds)
         work = self.work
         work.begin_substep(t)                      # 1. shapes at the start, then predict
         self.prediction.predict(work)
@@ -201,32 +227,6 @@ class Simulator:
         work.update_velocities()                   # 4. v = (p − x)/h, then velocity passes
         for stage in self.stages:
             stage.velocities(work)
-
-    def _timed_substep(self, t: float, seconds: dict[str, float]) -> None:
-        """:meth:`_substep` with each stage's hooks timed into ``seconds``."""
-        clock = time.perf_counter
-        work = self.work
-        labels = [stage.name for stage in self.stages]
-        t0 = clock()
-        work.begin_substep(t)
-        self.prediction.predict(work)
-        seconds["prediction"] += clock() - t0
-        for stage, label in zip(self.stages, labels):
-            t0 = clock()
-            stage.prepare(work)
-            seconds[label] = seconds.get(label, 0.0) + clock() - t0
-        for iteration in range(self.settings.iterations):
-            for stage, label in zip(self.stages, labels):
-                t0 = clock()
-                stage.project(work, iteration)
-                seconds[label] += clock() - t0
-        t0 = clock()
-        work.update_velocities()
-        seconds["velocity_update"] += clock() - t0
-        for stage, label in zip(self.stages, labels):
-            t0 = clock()
-            stage.velocities(work)
-            seconds[label] += clock() - t0
 
     def _fracture(self, broken_s: np.ndarray, state: State, frame: int, sub: int) -> None:
         """Rebuild the model without the edges ``broken_s`` (P, 2) (solver order) at the end of
