@@ -20,7 +20,6 @@ import importlib
 import os
 import sys
 import time
-import traceback
 from typing import Any, Callable, Iterator
 
 #: numpy, imported by :func:`run` once the add-on made it importable (Debian's Blender 3.4 has none)
@@ -581,42 +580,13 @@ def run(record: Callable[[str], Callable[[Callable[[], Any]], None]], results: d
 
 
 def main() -> None:
-    """Alone: ``python bpy_animation_checks.py WORKDIR [NAME ...]`` on this checkout's add-on, or
-    ``blender -b --python bpy_animation_checks.py -- WORKDIR --package opd [NAME ...]`` on an
-    installed one (Blender 3.4's legacy add-on: tests/test_addon_blender34.py)."""
-    import json
+    """Alone, or in Blender 3.4: see :mod:`check_runner`."""
+    import sys
 
-    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    work, rest = args[0], args[1:]
-    package = "blender_addon"
-    if "--package" in rest:
-        k = rest.index("--package")
-        package = rest[k + 1]
-        del rest[k:k + 2]
-    import bpy
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # (Blender does not add it)
+    import check_runner
 
-    if package == "blender_addon":
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-        importlib.import_module(package).register()
-    elif not hasattr(bpy.types.Object, "opd"):
-        import addon_utils
-
-        addon_utils.enable(package, default_set=True)
-    results: dict[str, Any] = {"checks": {}, "timings": {}, "version": list(bpy.app.version)}
-
-    def record(name: str) -> Callable[[Callable[[], Any]], None]:
-        def go(fn: Callable[[], Any]) -> None:
-            try:
-                detail = fn()
-                results["checks"][name] = {"ok": True, "detail": "" if detail is None else str(detail)}
-            except Exception:  # noqa: BLE001 - recorded, the other checks still run
-                results["checks"][name] = {"ok": False, "detail": traceback.format_exc()}
-            print(f"{'ok  ' if results['checks'][name]['ok'] else 'FAIL'} {name}: "
-                  f"{results['checks'][name]['detail']}", flush=True)
-        return go
-
-    run(record, results, package, work, rest or None)
-    print("OPD-RESULT " + json.dumps(results), flush=True)
+    check_runner.main(run)
 
 
 if __name__ == "__main__":

@@ -14,9 +14,7 @@ from __future__ import annotations
 import importlib
 import math
 import os
-import sys
 import time
-import traceback
 from typing import Any, Callable
 
 #: numpy, imported by :func:`run` once the add-on made it importable
@@ -154,32 +152,13 @@ def run(record: Callable[[str], Callable[[Callable[[], Any]], None]], results: d
 
 
 def main() -> None:
-    """Alone: ``python bpy_forces_checks.py WORKDIR [NAME ...]`` on this checkout's add-on."""
-    import json
+    """Alone, or in Blender 3.4: see :mod:`check_runner`."""
+    import sys
 
-    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    work, rest = args[0], args[1:]
-    package = "blender_addon"
-    import bpy
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # (Blender does not add it)
+    import check_runner
 
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-    importlib.import_module(package).register()
-    assert hasattr(bpy.types.Object, "opd")
-    results: dict[str, Any] = {"checks": {}, "timings": {}, "version": list(bpy.app.version)}
-
-    def record(name: str) -> Callable[[Callable[[], Any]], None]:
-        def go(fn: Callable[[], Any]) -> None:
-            try:
-                detail = fn()
-                results["checks"][name] = {"ok": True, "detail": "" if detail is None else str(detail)}
-            except Exception:  # noqa: BLE001 - recorded, the other checks still run
-                results["checks"][name] = {"ok": False, "detail": traceback.format_exc()}
-            print(f"{'ok  ' if results['checks'][name]['ok'] else 'FAIL'} {name}: "
-                  f"{results['checks'][name]['detail']}", flush=True)
-        return go
-
-    run(record, results, package, work, rest or None)
-    print("OPD-RESULT " + json.dumps(results), flush=True)
+    check_runner.main(run)
 
 
 if __name__ == "__main__":

@@ -15,10 +15,8 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import sys
 import tempfile
 import time
-import traceback
 from typing import Any, Callable
 
 import bpy_animation_checks as A  # noqa: E402  (beside this script)
@@ -123,28 +121,13 @@ def run(record: Callable[[str], Callable[[Callable[[], Any]], None]], results: d
 
 
 def main() -> None:
-    """Alone: ``python bpy_fracture_checks.py WORKDIR [NAME ...]`` on this checkout's add-on."""
-    args = sys.argv[1:]
-    work, rest = args[0], args[1:]
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-    importlib.import_module("blender_addon").register()
-    import bpy
+    """Alone, or in Blender 3.4: see :mod:`check_runner`."""
+    import sys
 
-    results: dict[str, Any] = {"checks": {}, "timings": {}, "version": list(bpy.app.version)}
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # (Blender does not add it)
+    import check_runner
 
-    def record(name: str) -> Callable[[Callable[[], Any]], None]:
-        def go(fn: Callable[[], Any]) -> None:
-            try:
-                detail = fn()
-                results["checks"][name] = {"ok": True, "detail": "" if detail is None else str(detail)}
-            except Exception:  # noqa: BLE001 - recorded, the other checks still run
-                results["checks"][name] = {"ok": False, "detail": traceback.format_exc()}
-            print(f"{'ok  ' if results['checks'][name]['ok'] else 'FAIL'} {name}: "
-                  f"{results['checks'][name]['detail']}", flush=True)
-        return go
-
-    run(record, results, "blender_addon", work, rest or None)
-    print("OPD-RESULT " + json.dumps(results), flush=True)
+    check_runner.main(run)
 
 
 if __name__ == "__main__":
